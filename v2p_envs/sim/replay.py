@@ -94,6 +94,18 @@ def _lag_s(model: mujoco.MjModel, actuators: list[int]) -> np.ndarray:
     return out
 
 
+def reference_controls(model: mujoco.MjModel, actuators: list[int], hand: object,
+                       qpos: np.ndarray, fps: float, feedforward: bool = True) -> np.ndarray:
+    """Actuator targets (T, len(actuators)) that make the PD hand follow the reference ``qpos``
+    (wrist 6 + joints): the zero-residual base of the environments uses exactly these."""
+    ctrl = np.concatenate([qpos[:, :6], hand.ctrl_from_joint_targets(qpos[:, 6:])], axis=1)
+    if feedforward and len(qpos) > 1:
+        # A position actuator pulls towards zero velocity, so it lags a moving reference by
+        # (kv + joint damping) / kp times its speed; leading the target by that cancels it.
+        ctrl = ctrl + _lag_s(model, actuators) * np.gradient(ctrl, 1.0 / fps, axis=0)
+    return ctrl
+
+
 def _set_friction(model: mujoco.MjModel, prefix: str, objects: list[str], cfg: ReplayConfig):
     for g in range(model.ngeom):
         body = model.body(model.geom_bodyid[g]).name
@@ -145,12 +157,8 @@ def replay(robot: RobotDemo, config: ReplayConfig | None = None, hand: object | 
     data.qvel[dadr] = 0.0
     sim_pose = np.zeros((robot.n_frames, 7))
 
-    ctrl_ref = np.concatenate([robot.qpos[:, :6], hand.ctrl_from_joint_targets(
-        robot.qpos[:, 6:])], axis=1)
-    if cfg.velocity_feedforward and robot.n_frames > 1:
-        # A position actuator pulls towards zero velocity, so it lags a moving reference by
-        # (kv + joint damping) / kp times its speed; leading the target by that cancels it.
-        ctrl_ref = ctrl_ref + _lag_s(model, act) * np.gradient(ctrl_ref, 1.0 / robot.fps, axis=0)
+    ctrl_ref = reference_controls(model, act, hand, robot.qpos, robot.fps,
+                                  cfg.velocity_feedforward)
 
     def targets(t: int) -> np.ndarray:
         return ctrl_ref[t]
