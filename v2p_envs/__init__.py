@@ -7,3 +7,16 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 __all__ = ["__version__"]
+
+
+def _register() -> None:
+    # `gymnasium.make("V2P/...")` works after `import v2p_envs` (rl-zoo3's --gym-packages), or
+    # without it as `gymnasium.make("v2p_envs:V2P/...")` (gymnasium 1.x has no plugin hook).
+    try:
+        from .envs.registration import register_envs
+    except ImportError:  # gymnasium missing: the data tools still work
+        return
+    register_envs()
+
+
+_register()

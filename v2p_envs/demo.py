@@ -412,11 +412,15 @@ class RobotDemo(_Demo):
     ``keypoint_pos (T, K, 3)`` level-1/level-2 keypoint sites, world frame.
     ``object_pose (T, n_obj, 7)`` pos + wxyz quat. ``source_demo`` is the ``content_hash`` of
     the HumanDemo it came from ('' if none); ``quality`` holds per-stage metrics.
+    ``target_qpos`` (optional, same shape as ``qpos``): the PD targets that realise ``qpos``
+    when they differ from it, e.g. fingers pressed into the object by the squeeze phase; the
+    kinematic reference (rewards, reset states) stays ``qpos``.
     """
 
     SCHEMA: ClassVar[str] = ROBOT_SCHEMA
     _JSON_FIELDS: ClassVar[tuple[str, ...]] = ("history", "quality")
     _STR_FIELDS: ClassVar[tuple[str, ...]] = ("hand", "task", "side", "source_demo")
+    _OPTIONAL: ClassVar[tuple[str, ...]] = ("target_qpos",)
 
     hand: str
     task: str
@@ -431,6 +435,7 @@ class RobotDemo(_Demo):
     source_demo: str = ""
     history: tuple[dict[str, Any], ...] = ()
     quality: dict[str, Any] = field(default_factory=dict)
+    target_qpos: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _set(self, "hand", _check_hand(self.hand))
@@ -446,6 +451,10 @@ class RobotDemo(_Demo):
         if n < 1:
             raise DemoValidationError("qpos", "at least one frame", "0 frames")
         _set(self, "qpos", qpos)
+        if self.target_qpos is not None:
+            target = _array("target_qpos", self.target_qpos, (None, 6 + len(names)))
+            _check_frames("target_qpos", target, n)
+            _set(self, "target_qpos", target)
         tips = _array("tip_pos", self.tip_pos, (None, None, 3))
         _check_frames("tip_pos", tips, n)
         _set(self, "tip_pos", tips)
@@ -474,6 +483,11 @@ class RobotDemo(_Demo):
     @property
     def joint_qpos(self) -> np.ndarray:
         return self.qpos[:, 6:]
+
+    @property
+    def control_qpos(self) -> np.ndarray:
+        """The PD targets: ``target_qpos`` if given, else ``qpos``."""
+        return self.qpos if self.target_qpos is None else self.target_qpos
 
 
 def load_demo(path: str | os.PathLike) -> HumanDemo | RobotDemo:

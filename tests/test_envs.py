@@ -1,0 +1,270 @@
+"""The tracking environments: spaces, rewards, termination, resets, residual actions, batching."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import v2p_envs  # noqa: F401  (registers the ids)
+from v2p_envs.envs import CoreConfig, Curriculum, TrackingEnv
+from v2p_envs.envs import rewards as R
+from v2p_envs.envs.registration import HAND_ENV_NAMES, TASK_ENV_NAMES, env_table
+from v2p_envs.envs.termination import GRACE_STEPS
+from v2p_envs.envs.vector_env import TrackingVectorEnv
+from v2p_envs.references import MissingReferenceError, reference_path
+from v2p_envs.wrappers import ResidualAction
+
+
+@pytest.fixture(scope="module")
+def orange_xhand():
+    env = TrackingEnv("place_orange", "xhand")
+    yield env
+    env.close()
+
+
+def test_registry_has_45_ids_matching_the_task_and_hand_registries():
+    from v2p_envs.hands import load_hand
+    from v2p_envs.tasks import TASK_NAMES, get_task
+
+    ids = [k for k in gym.registry if k.startswith("V2P/")]
+    assert len(ids) == 45 and set(ids) == set(env_table())
+    assert TASK_ENV_NAMES == {t: get_task(t).env_name for t in TASK_NAMES}
+    assert HAND_ENV_NAMES == {h: load_hand(h).metadata["env_name"] for h in HAND_ENV_NAMES}
+
+
+def test_reward_is_the_sum_of_the_logged_terms_and_matches_the_paper_table(orange_xhand):
+    env = orange_xhand
+    env.reset(seed=1)
+    _, reward, *_, info = env.step(env.reference_action())
+    terms = {k[7:]: v for k, v in info.items() if k.startswith("reward/")}
+    assert set(terms) == set(R.terms_for(("thumb", "index", "middle", "ring", "little"), True))
+    assert reward == pytest.approx(sum(terms.values()), rel=1e-12)
+    # a term is w * exp(-alpha * error): recompute one from the logged error
+    term = R.REWARD_TABLE["tip_thumb"]
+    assert terms["tip_thumb"] == pytest.approx(
+        term.weight * np.exp(-term.alpha * info["error/tip_thumb"]))
+    assert R.REWARD_TABLE["object_pos"] == R.Term(80.0, 5.0, "residual")
+
+
+def test_four_finger_hand_has_no_little_finger_term():
+    env = TrackingEnv("stack_blocks", "allegro")
+    env.reset(seed=0)
+    *_, info = env.step(env.reference_action())
+    assert "reward/tip_little" not in info and "reward/tip_ring" in info
+    assert "tip_little" not in env.core.terms
+    env.close()
+
+
+def test_imitator_stage_has_no_object_terms_and_a_shorter_observation():
+    env = TrackingEnv(None, "xhand", stage="imitator")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (env.hand_obs_dim,)
+    assert env.core.bank.n_refs == 8  # every task's reference of the hand
+    *_, info = env.step(env.reference_action())
+    assert not any(k.startswith("reward/object") or k == "reward/contact" for k in info)
+    assert env.core.cfg.friction_hand == 4.0  # the paper's imitator-stage hand friction
+    env.close()
+
+
+def test_same_seed_same_rollout():
+    def rollout(seed: int) -> np.ndarray:
+        env = TrackingEnv("pour_mug", "inspire")
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        out = [obs]
+        for _ in range(12):
+            a = env.reference_action() + 0.05 * rng.standard_normal(env.action_space.shape)
+            obs, r, term, trunc, _ = env.step(np.clip(a, -1, 1).astype(np.float32))
+            out.append(np.append(obs, r))
+            if term or trunc:
+                break
+        env.close()
+        return np.concatenate(out)
+
+    np.testing.assert_array_equal(rollout(3), rollout(3))
+    assert not np.array_equal(rollout(3), rollout(4))
+
+
+def test_reference_state_initialisation_and_eval_reset(orange_xhand):
+    env = orange_xhand
+    core = env.core
+    starts = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        starts.add(int(core.frame[0]))
+        g = core.bank.offset[0] + core.frame[0]
+        np.testing.assert_allclose(core.datas[0].qpos[core.ids.qadr], core.bank.qpos[g])
+    assert len(starts) > 1
+    _, info = env.reset(seed=0, options={"eval": True})
+    assert info["frame"] == 0
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"bogus": 1})
+
+
+def test_truncation_at_the_end_of_the_reference_and_success_flag():
+    env = TrackingEnv("place_orange", "arti_mano")
+    last = int(env.core.bank.length[0]) - 1
+    env.reset(seed=0, options={"eval": True, "start_frame": last - 3})
+    flags = []
+    for _ in range(3):
+        *_, term, trunc, info = env.step(env.reference_action())
+        flags.append((term, trunc))
+    assert flags[-1] == (False, True) and not any(t for t, _ in flags[:-1])
+    assert info["frame"] == last and info["success"] is True and info["is_success"] is True
+    env.close()
+
+
+def test_termination_when_tracking_is_lost_only_after_the_grace_steps(orange_xhand):
+    env = orange_xhand
+    env.reset(seed=0, options={"eval": True, "start_frame": 0})
+    away = env.reference_action()
+    away[:3] = -1.0  # wrist target to a corner of the workspace box
+    for step in range(1, GRACE_STEPS + 5):
+        *_, term, trunc, info = env.step(away)
+        if step < GRACE_STEPS:
+            assert not term
+        if term:
+            break
+    assert term and step == GRACE_STEPS and "tips" in info["fail_reasons"]
+    assert info["success"] is False
+
+
+def test_curriculum_factor_tightens_to_the_evaluation_thresholds():
+    c = Curriculum(start=3.0, steps=100)
+    assert c.factor(0) == 3.0 and c.factor(50) == 2.0 and c.factor(100) == c.factor(10**6) == 1.0
+    env = TrackingEnv("place_orange", "xhand", curriculum=Curriculum(3.0, 10))
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(env.reference_action())
+    assert env.core.curriculum_factor() == pytest.approx(2.0)
+    env.set_curriculum_factor(1.5)
+    assert env.core.curriculum_factor() == 1.5
+    env.close()
+
+
+def test_domain_randomisation_changes_parameters_in_training_not_in_eval():
+    env = TrackingEnv("hammer", "xhand")
+    nominal, model = env.core.model, env.core.models[0]
+    env.reset(seed=0)
+    obj = env.core.ids.obj_body
+    assert model is not nominal
+    assert model.body_mass[obj] != nominal.body_mass[obj]
+    assert not np.allclose(model.opt.gravity, nominal.opt.gravity)
+    env.reset(seed=0, options={"eval": True})
+    assert model.body_mass[obj] == nominal.body_mass[obj]
+    np.testing.assert_array_equal(model.geom_friction, nominal.geom_friction)
+    env.close()
+    off = TrackingEnv("hammer", "xhand", randomization=None)
+    assert off.core.models[0] is off.core.model
+    off.close()
+
+
+def test_residual_wrapper_with_zero_residual_reproduces_the_base():
+    plain = TrackingEnv("use_brush", "xhand")
+    wrapped = ResidualAction(TrackingEnv("use_brush", "xhand"), base="reference")
+    obs_a, _ = plain.reset(seed=7)
+    obs_b, _ = wrapped.reset(seed=7)
+    nu = plain.action_space.shape[0]
+    assert wrapped.observation_space.shape == (plain.observation_space.shape[0] + nu,)
+    for _ in range(10):
+        base = plain.reference_action()
+        np.testing.assert_allclose(obs_b[-nu:], base, atol=1e-6)
+        obs_a, r_a, *_ = plain.step(base)
+        obs_b, r_b, *_ = wrapped.step(np.zeros(nu, np.float32))
+        np.testing.assert_allclose(obs_b[:-nu], obs_a, atol=1e-6)
+        assert r_a == pytest.approx(r_b)
+    calls = []
+    custom = ResidualAction(TrackingEnv("use_brush", "xhand"),
+                            base=lambda o: calls.append(o.shape) or np.zeros(nu))
+    custom.reset(seed=0)
+    assert calls == [plain.observation_space.shape]
+    for env in (plain, wrapped, custom):
+        env.close()
+
+
+def test_missing_reference_or_checkpoint_and_bad_input_raise_clear_errors(tmp_path):
+    with pytest.raises(MissingReferenceError, match="v2p build"):
+        TrackingEnv("place_orange", "xhand", reference="nonexistent_variant")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        TrackingEnv("place_orange", "xhand", reference=str(tmp_path / "missing.npz"))
+    with pytest.raises(ValueError, match="hand 'allegro'"):
+        TrackingEnv("place_orange", "xhand",
+                    reference=str(reference_path("place_orange", "allegro")))
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        gym.make("V2P/PlaceOrange-XHand-v0", base=str(tmp_path / "nope.zip"))
+    with pytest.raises(ValueError, match="unknown hand"):
+        TrackingEnv("place_orange", "robotiq")
+    with pytest.raises(ValueError, match="unknown"):
+        TrackingEnv("juggle", "xhand")
+    with pytest.raises(TypeError, match="unknown environment option"):
+        TrackingEnv("place_orange", "xhand", frobnicate=1)
+    env = TrackingEnv("place_orange", "xhand")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(env.action_space.shape, np.nan))
+    env.close()
+
+
+def test_vector_env_copies_equal_single_envs_seeded_seed_plus_i():
+    vec = TrackingVectorEnv(2, "place_orange", "xhand")
+    singles = [TrackingEnv("place_orange", "xhand") for _ in range(2)]
+    obs, _ = vec.reset(seed=5)
+    ref = np.stack([e.reset(seed=5 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(obs, ref)
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        a = np.clip(vec.core.reference_action() + 0.05 * rng.standard_normal(
+            vec.action_space.shape), -1, 1).astype(np.float32)
+        obs, rew, term, trunc, infos = vec.step(a)
+        for i, env in enumerate(singles):
+            o, r, te, tr, _ = env.step(a[i])
+            assert r == rew[i] and te == term[i] and tr == trunc[i]
+            if te or tr:
+                np.testing.assert_array_equal(infos["final_obs"][i], o)
+                env.reset()
+            else:
+                np.testing.assert_array_equal(obs[i], o)
+    vec.close()
+
+
+def test_vector_env_residual_mode_zero_action_is_the_reference_replay():
+    vec = TrackingVectorEnv(2, "place_orange", "arti_mano", action_mode="residual",
+                            eval_mode=True, randomization=None)
+    obs, _ = vec.reset(seed=0)
+    nu = vec.single_action_space.shape[0]
+    np.testing.assert_allclose(obs[:, -nu:], vec.core.reference_action(), atol=1e-6)
+    for _ in range(20):
+        obs, _, term, trunc, _ = vec.step(np.zeros((2, nu), np.float32))
+    np.testing.assert_array_equal(obs[0], obs[1])  # same frame-0 start, no randomisation
+    vec.close()
+
+
+def test_rgb_array_render(orange_xhand):
+    env = TrackingEnv("place_orange", "xhand", render_mode="rgb_array", render_size=(160, 120))
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    env.close()
+
+
+def test_reference_actions_stay_inside_the_action_box():
+    for hand in HAND_ENV_NAMES:
+        core = TrackingEnv(None, hand, stage="imitator").core
+        act = core.action_from_ctrl(core.bank.ctrl)
+        wrist = act[:, :6]
+        assert np.abs(wrist).max() < 1.0, hand  # wrist targets never clipped
+        core.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(env_table()))
+def test_check_env_on_every_registered_id(env_id):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id, config=CoreConfig(curriculum=Curriculum(2.0, 1000)))
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env, warn=True, skip_render_check=True)
+    env.close()

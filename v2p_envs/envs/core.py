@@ -1,0 +1,531 @@
+"""The batched tracking simulation behind :class:`TrackingEnv` and :class:`TrackingVectorEnv`.
+
+One :class:`TrackingCore` steps ``n`` copies of one scene (each with its own ``MjData`` and, under
+domain randomisation, its own ``MjModel`` copy). Everything that is not physics (action mapping,
+observations, rewards, termination) is numpy over the batch, so one copy and sixteen cost nearly
+the same Python time. Physics of a control step: ``substeps`` calls of ``mj_step`` with the
+control held, then ``mj_forward`` at the reached state so that positions, contacts and contact
+sensors describe that state. With ``n > 1`` the substeps run in MuJoCo's ``rollout`` thread pool
+(C++ threads, no GIL); with ``n == 1`` directly. Both paths give bit-identical results: the
+warm-start of the constraint solver is reset to the last ``mj_forward``'s ``qacc`` at every
+control step boundary (rollout does not hand the internal warm-start back).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..demo import RobotDemo
+from ..sim.replay import reference_controls
+from ..sim.scene import SceneConfig, build_scene
+from . import rewards as R
+from .randomize import Randomization, apply_randomization
+from .reference_bank import ReferenceBank
+from .termination import GRACE_STEPS, Curriculum, failures, tip_thresholds
+
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
+# joint (actuator control) ranges. Wide enough for every shipped reference (tests check).
+WRIST_POS_LO = np.array([-0.7, -0.7, -0.1])
+WRIST_POS_HI = np.array([0.7, 0.7, 0.9])
+WRIST_ROT_LIMIT = 4.0
+SHAPE_POINTS = 32
+SHAPE_RADIUS_M = 0.15
+
+
+@dataclass(frozen=True)
+class CoreConfig:
+    """Physics and episode settings of a tracking environment (see the env docstring)."""
+
+    residual: bool = True  # residual stage: object terms, contact reward, friction 2.0
+    physics_dt_s: float = 0.002  # rounded so a control step has whole substeps
+    control_decimation: int = 1  # control steps per reference frame (targets interpolated)
+    hand_friction: float | None = None  # None: the paper's 2.0 (residual) / 4.0 (imitator)
+    object_friction: float = 2.0
+    velocity_feedforward: bool = True
+    lookahead: tuple[int, ...] = (1, 2, 4)  # reference frames ahead in the observation
+    curriculum: Curriculum = field(default_factory=Curriculum)
+    randomization: Randomization | None = field(default_factory=Randomization)
+    min_start_margin: int = 16  # RSI starts at least this many frames before the end
+    n_threads: int = 2
+
+    @property
+    def friction_hand(self) -> float:
+        if self.hand_friction is not None:
+            return self.hand_friction
+        return 2.0 if self.residual else 4.0
+
+
+@dataclass
+class _Ids:
+    qadr: np.ndarray
+    dadr: np.ndarray
+    hinge_jnt: np.ndarray
+    act: np.ndarray
+    root: int
+    tips: np.ndarray
+    level1: np.ndarray
+    level2: np.ndarray
+    obj_body: int = -1
+    obj_qadr: int = -1
+    obj_dadr: int = -1
+    free_objects: list[tuple[int, int, int]] = field(default_factory=list)  # (k, qadr, dadr)
+    force_adr: np.ndarray | None = None  # (n_tips, 3) sensordata addresses
+    point_sites: np.ndarray | None = None  # wrist, tips, level-1, level-2[, object] sites
+    rot_bodies: np.ndarray | None = None  # wrist root[, object]
+
+
+def _rot6(rot: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 6): the first two columns (a continuous rotation encoding)."""
+    return rot[..., :, :2].reshape(*rot.shape[:-2], 6)
+
+
+def _angle(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    cos = 0.5 * (np.einsum("...ij,...ij->...", rot_a, rot_b) - 1.0)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def object_rotation_error(rot: np.ndarray, ref: np.ndarray, symmetry: str) -> np.ndarray:
+    """Rotation error up to the object's symmetry (matrices), as the replay scores it."""
+    if symmetry == "spherical":
+        return np.zeros(rot.shape[:-2])
+    if symmetry == "axial_z":
+        return np.arccos(np.clip((rot[..., :, 2] * ref[..., :, 2]).sum(-1), -1.0, 1.0))
+    return _angle(rot, ref)
+
+
+def shape_encoding(object_def: object, n: int = SHAPE_POINTS, radius: float = SHAPE_RADIUS_M
+                   ) -> np.ndarray:
+    """Basis-point-set encoding: distances (m) from fixed points in a ball to the surface."""
+    rng = np.random.default_rng(0)  # fixed basis: the same points for every object and run
+    pts = rng.normal(size=(n, 3))
+    pts *= (radius * rng.uniform(size=(n, 1)) ** (1 / 3)) / np.linalg.norm(pts, axis=1,
+                                                                             keepdims=True)
+    return np.abs(np.asarray(object_def.signed_distance(pts), dtype=float))
+
+
+class TrackingCore:
+    """``n`` copies of one tracking scene; see the module docstring."""
+
+    def __init__(self, hand: object, references: list[RobotDemo], task: object | None,
+                 n: int = 1, config: CoreConfig | None = None) -> None:
+        from ..objects import get_object
+
+        self.cfg = config or CoreConfig()
+        self.hand, self.task, self.n = hand, task, int(n)
+        if self.n < 1:
+            raise ValueError(f"need at least one environment copy, got n={n}")
+        if task is None and self.cfg.residual:
+            raise ValueError("the residual stage tracks an object: give a task")
+        fps = references[0].fps * self.cfg.control_decimation
+        self.substeps = max(1, round(1.0 / (fps * self.cfg.physics_dt_s)))
+        self.dt = 1.0 / fps
+        spec, info = build_scene(task, hand, SceneConfig(timestep_s=self.dt / self.substeps))
+        self.prefix = info.hand_prefix or ""
+        self.object_def = get_object(task.manipulated.object_name) if task is not None else None
+        self._add_sensors(spec)
+        self.model = spec.compile()
+        self._set_friction(self.model, list(info.object_bodies))
+        self.ids = self._find_ids(references[0])
+        ctrl = [self._reference_ctrl(r) for r in references]
+        if self.cfg.control_decimation > 1:
+            references, ctrl = self._upsample(references, ctrl)
+        self.bank = ReferenceBank.build(
+            references, hand, ctrl, task.manipulated.name if task is not None else None,
+            self.object_def)
+        self.symmetry = self.object_def.symmetry if self.object_def is not None else "none"
+        self.shape = shape_encoding(self.object_def) if self.object_def is not None else None
+        self._ctrl_lo, self._ctrl_hi = self._ctrl_range()
+        self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual)
+        kernel_terms = [t for t in self.terms if t != "contact"]
+        self._alpha = np.array([R.REWARD_TABLE[t].alpha for t in kernel_terms])
+        self._weight = np.array([R.REWARD_TABLE[t].weight for t in kernel_terms])
+        self._tip_col = {f"tip_{f}": k for k, f in enumerate(hand.fingers)}
+        self._lookahead = np.array(self.cfg.lookahead)[None]
+        self.tip_threshold = tip_thresholds(tuple(hand.fingers))
+        randomized = self.cfg.randomization is not None and self.cfg.randomization.enabled
+        # Under DR every copy owns a model (self.model stays nominal); otherwise they share one.
+        self.models = [_copy_model(self.model) if randomized else self.model
+                       for _ in range(self.n)]
+        self._rand_ids = self._randomized_ids() if randomized else None
+        self.datas = [mujoco.MjData(m) for m in self.models]
+        self._nthread = max(1, min(self.cfg.n_threads, self.n))
+        self._pool = None
+        self._scratch = [mujoco.MjData(self.model) for _ in range(self._nthread)]
+        self.nstate = mujoco.mj_stateSize(self.model, _STATE)
+        self.ref = np.zeros(self.n, dtype=int)
+        self.frame = np.zeros(self.n, dtype=int)
+        self.steps = np.zeros(self.n, dtype=int)
+        self.failed_eval = np.zeros(self.n, dtype=bool)
+        self.eval_mode = np.zeros(self.n, dtype=bool)
+        self.total_steps = 0
+        self.factor_override: float | None = None
+        self.last_action = np.zeros((self.n, self.model.nu))
+        self.obs_blocks = self._block_sizes()
+
+    # ------------------------------------------------------------------ construction
+    def _add_sensors(self, spec: mujoco.MjSpec) -> None:
+        """Tracking sites at the wrist root and object origins (so every tracked point is one
+        ``site_xpos`` gather) and the net contact force of each fingertip link on the object."""
+        invisible = {"size": [0.001, 0.001, 0.001], "rgba": [0, 0, 0, 0], "group": 5}
+        spec.body(self.prefix + self.hand.root_body).add_site(name="track/wrist", **invisible)
+        if self.task is None:
+            return
+        spec.body(self.task.manipulated.name).add_site(name="track/object", **invisible)
+        model = spec.compile()
+        field_bit = 1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
+        for finger in self.hand.fingers:
+            site = model.site(self.prefix + self.hand.tip_sites[finger])
+            body = model.body(int(site.bodyid[0])).name
+            spec.add_sensor(name=f"force_{finger}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                            objtype=mujoco.mjtObj.mjOBJ_BODY, objname=body,
+                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname=self.task.manipulated.name,
+                            intprm=[field_bit, 3, 1])  # reduce 3 = net force
+
+    def _set_friction(self, model: mujoco.MjModel, objects: list[str]) -> None:
+        # MuJoCo takes the larger friction of two touching geoms: hand-object contacts get
+        # max(hand, object), object-table max(object, 0.1) = object's, hand-table the hand's.
+        for g in range(model.ngeom):
+            body = model.body(int(model.geom_bodyid[g])).name
+            if body.startswith(self.prefix):
+                model.geom_friction[g, 0] = self.cfg.friction_hand
+            elif body in objects:
+                model.geom_friction[g, 0] = self.cfg.object_friction
+
+    def _find_ids(self, reference: RobotDemo) -> _Ids:
+        m, p, hand = self.model, self.prefix, self.hand
+        names = (*hand.wrist_joint_names, *hand.joint_names)
+        jnt = [m.joint(p + n).id for n in names]
+        levels = [(site, lvl) for _, site, lvl in hand.keypoint_sites if lvl != "tip"]
+        ids = _Ids(
+            qadr=np.array([m.jnt_qposadr[j] for j in jnt]),
+            dadr=np.array([m.jnt_dofadr[j] for j in jnt]),
+            hinge_jnt=np.array(jnt[3:6]),
+            act=np.array([m.actuator(p + a).id for a in (*hand.wrist_actuator_names,
+                                                         *hand.actuator_names)]),
+            root=m.body(p + hand.root_body).id,
+            tips=np.array([m.site(p + hand.tip_sites[f]).id for f in hand.fingers]),
+            level1=np.array([m.site(p + s).id for s, lvl in levels if lvl == "l1"]),
+            level2=np.array([m.site(p + s).id for s, lvl in levels if lvl == "l2"]),
+        )
+        if self.task is not None:
+            ids.obj_body = m.body(self.task.manipulated.name).id
+            jid = m.joint(f"{self.task.manipulated.name}/free").id
+            ids.obj_qadr, ids.obj_dadr = m.jnt_qposadr[jid], m.jnt_dofadr[jid]
+            for k, name in enumerate(reference.object_names):
+                j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{name}/free")
+                if j >= 0:
+                    ids.free_objects.append((k, m.jnt_qposadr[j], m.jnt_dofadr[j]))
+            ids.force_adr = np.array([m.sensor_adr[m.sensor(f"force_{f}").id]
+                                      for f in hand.fingers])[:, None] + np.arange(3)
+        points = [[m.site("track/wrist").id], ids.tips, ids.level1, ids.level2]
+        rots = [ids.root]
+        if self.task is not None:
+            points.append([m.site("track/object").id])
+            rots.append(ids.obj_body)
+        ids.point_sites = np.concatenate(points).astype(int)
+        ids.rot_bodies = np.array(rots)
+        return ids
+
+    def _reference_ctrl(self, demo: RobotDemo) -> np.ndarray:
+        return reference_controls(self.model, list(self.ids.act), self.hand, demo.control_qpos,
+                                  demo.fps, self.cfg.velocity_feedforward)
+
+    def _upsample(self, refs: list[RobotDemo], ctrl: list[np.ndarray]):
+        """Linear interpolation of each reference to ``control_decimation`` x its fps."""
+        k = self.cfg.control_decimation
+        out_r, out_c = [], []
+        for demo, c in zip(refs, ctrl, strict=True):
+            t_old = np.arange(demo.n_frames)
+            t_new = np.arange((demo.n_frames - 1) * k + 1) / k
+
+            def lerp(x: np.ndarray, t_new=t_new, t_old=t_old) -> np.ndarray:
+                flat = x.reshape(len(x), -1)
+                res = np.stack([np.interp(t_new, t_old, col) for col in flat.T], axis=1)
+                return res.reshape(len(t_new), *x.shape[1:])
+
+            pose = lerp(demo.object_pose)
+            if pose.shape[1]:
+                pose[..., 3:] /= np.linalg.norm(pose[..., 3:], axis=-1, keepdims=True)
+            out_r.append(demo.replace(fps=demo.fps * k, qpos=lerp(demo.qpos),
+                                      target_qpos=None, tip_pos=lerp(demo.tip_pos),
+                                      keypoint_pos=lerp(demo.keypoint_pos), object_pose=pose))
+            out_c.append(lerp(c))
+        return out_r, out_c
+
+    def _ctrl_range(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = self.model.actuator_ctrlrange[self.ids.act, 0].copy()
+        hi = self.model.actuator_ctrlrange[self.ids.act, 1].copy()
+        lo[:3], hi[:3] = WRIST_POS_LO, WRIST_POS_HI
+        lo[3:6], hi[3:6] = -WRIST_ROT_LIMIT, WRIST_ROT_LIMIT
+        return lo, hi
+
+    def _block_sizes(self) -> list[tuple[str, int]]:
+        nj, nt, k = len(self.hand.joint_names), len(self.hand.fingers), len(self.cfg.lookahead)
+        blocks = [("joint_pos", nj), ("joint_vel", nj), ("wrist_pos", 3), ("wrist_rot6", 6),
+                  ("wrist_linvel", 3), ("wrist_angvel", 3),
+                  ("ref_wrist_pos", 3 * k), ("ref_wrist_rot6", 6 * k), ("ref_tips", 3 * nt * k),
+                  ("ref_joint_pos", nj * k), ("phase", 1)]
+        if self.task is not None:
+            blocks += [("object_pos_rel", 3), ("object_rot6", 6), ("object_linvel", 3),
+                       ("object_angvel", 3), ("tip_force", nt), ("shape", SHAPE_POINTS),
+                       ("ref_object_pos", 3 * k), ("ref_object_rot6", 6 * k)]
+        return blocks
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(size for _, size in self.obs_blocks)
+
+    @property
+    def hand_obs_dim(self) -> int:
+        """Length of the hand-only prefix of the observation (the imitator's observation)."""
+        return sum(size for name, size in self.obs_blocks[:11])
+
+    # ------------------------------------------------------------------ actions
+    def ctrl_from_action(self, action: np.ndarray) -> np.ndarray:
+        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        return self._ctrl_lo + 0.5 * (a + 1.0) * (self._ctrl_hi - self._ctrl_lo)
+
+    def action_from_ctrl(self, ctrl: np.ndarray) -> np.ndarray:
+        return 2.0 * (ctrl - self._ctrl_lo) / (self._ctrl_hi - self._ctrl_lo) - 1.0
+
+    def reference_action(self) -> np.ndarray:
+        """(n, nu) actions of the zero-residual replay: the PD targets of the next frame."""
+        nxt = np.minimum(self.frame + 1, self.bank.length[self.ref] - 1)
+        return np.clip(self.action_from_ctrl(self.bank.ctrl[self.bank.offset[self.ref] + nxt]),
+                       -1.0, 1.0)
+
+    # ------------------------------------------------------------------ reset
+    def curriculum_factor(self) -> float:
+        if self.factor_override is not None:
+            return self.factor_override
+        return self.cfg.curriculum.factor(self.total_steps)
+
+    def reset(self, i: int, rng: np.random.Generator, eval_mode: bool,
+              ref: int | None = None, start: int | None = None) -> None:
+        """Reference-state initialisation of copy ``i`` (frame 0 and no DR in eval mode)."""
+        bank = self.bank
+        r = int(rng.integers(bank.n_refs)) if ref is None else int(ref)
+        if not 0 <= r < bank.n_refs:
+            raise ValueError(f"reference index {r} out of range (0..{bank.n_refs - 1})")
+        last = int(bank.length[r]) - 1
+        if start is None:
+            hi = max(1, last - self.cfg.min_start_margin)
+            start = 0 if eval_mode else int(rng.integers(hi))
+        if not 0 <= start < last:
+            raise ValueError(f"start frame {start} outside 0..{last - 1}")
+        model, data = self.models[i], self.datas[i]
+        if model is not self.model:
+            rand = None if eval_mode else self.cfg.randomization
+            apply_randomization(model, self.model, rand, rng, self._rand_ids)
+        mujoco.mj_resetData(model, data)
+        g = bank.offset[r] + start
+        data.qpos[self.ids.qadr] = bank.qpos[g]
+        data.qvel[self.ids.dadr] = bank.qvel[g]
+        if self.task is not None:
+            m_index = self.task_object_index
+            for k, qadr, dadr in self.ids.free_objects:
+                data.qpos[qadr:qadr + 7] = bank.object_pose[g, k]
+                if k == m_index:
+                    data.qvel[dadr:dadr + 3] = bank.object_linvel[g]
+                    data.qvel[dadr + 3:dadr + 6] = bank.object_rot[g].T @ bank.object_angvel[g]
+        data.ctrl[self.ids.act] = bank.ctrl[g]
+        data.qacc_warmstart[:] = 0.0
+        mujoco.mj_forward(model, data)
+        data.qacc_warmstart[:] = data.qacc
+        self.ref[i], self.frame[i], self.steps[i] = r, start, 0
+        self.failed_eval[i] = False
+        self.eval_mode[i] = eval_mode
+        self.last_action[i] = self.action_from_ctrl(bank.ctrl[g])
+
+    @property
+    def task_object_index(self) -> int:
+        return [o.name for o in self.task.objects].index(self.task.manipulated.name)
+
+    def _randomized_ids(self) -> dict[str, np.ndarray]:
+        hand_geoms, obj_geoms = [], []
+        for g in range(self.model.ngeom):
+            body = self.model.body(int(self.model.geom_bodyid[g])).name
+            if body.startswith(self.prefix):
+                hand_geoms.append(g)
+            elif self.task is not None and body in [o.name for o in self.task.objects]:
+                obj_geoms.append(g)
+        body = [self.ids.obj_body] if self.ids.obj_body >= 0 else []
+        return {"hand_geoms": np.array(hand_geoms, dtype=int),
+                "object_geoms": np.array(obj_geoms, dtype=int),
+                "object_bodies": np.array(body, dtype=int)}
+
+    # ------------------------------------------------------------------ step
+    def physics(self, ctrl: np.ndarray) -> None:
+        """Advance every copy by one control step with ``ctrl`` (n, nu) held."""
+        act = self.ids.act
+        if self.n == 1:
+            m, d = self.models[0], self.datas[0]
+            d.ctrl[act] = ctrl[0]
+            warm = d.qacc_warmstart.copy()
+            for _ in range(self.substeps):
+                mujoco.mj_step(m, d)
+            d.qacc_warmstart[:] = warm  # same post-step forward as the rollout path
+        else:
+            self._rollout(ctrl)
+        for m, d in zip(self.models, self.datas, strict=True):
+            mujoco.mj_forward(m, d)
+            d.qacc_warmstart[:] = d.qacc
+
+    def _rollout(self, ctrl: np.ndarray) -> None:
+        from mujoco import rollout
+
+        if self._pool is None:
+            self._pool = rollout.Rollout(nthread=self._nthread)
+        state0 = np.empty((self.n, self.nstate))
+        warm = np.empty((self.n, self.model.nv))
+        full = np.empty((self.n, self.model.nu))
+        for i, (m, d) in enumerate(zip(self.models, self.datas, strict=True)):
+            d.ctrl[self.ids.act] = ctrl[i]
+            mujoco.mj_getState(m, d, state0[i], _STATE)
+            warm[i] = d.qacc_warmstart
+            full[i] = d.ctrl
+        control = np.repeat(full[:, None, :], self.substeps, axis=1)
+        state, _ = self._pool.rollout(self.models, self._scratch, state0, control,
+                                      nstep=self.substeps, initial_warmstart=warm)
+        for i, (m, d) in enumerate(zip(self.models, self.datas, strict=True)):
+            mujoco.mj_setState(m, d, state[i, -1], _STATE)
+
+    def step(self, action: np.ndarray) -> dict[str, Any]:
+        """Apply actions (n, nu) in [-1, 1]; returns the batch's rewards, flags and errors."""
+        action = np.asarray(action, dtype=float).reshape(self.n, -1)
+        self.physics(self.ctrl_from_action(action))
+        self.last_action = action
+        self.frame += 1
+        self.steps += 1
+        self.total_steps += self.n
+        s = self.state()
+        g = self._g()
+        errors = self.errors(s, g)
+        terms = R.kernels(errors["matrix"], self._alpha, self._weight)
+        if self.task is not None:
+            omega = R.proximity_weights(self.bank.tip_surface_m[g])
+            terms = np.concatenate([terms, R.contact_reward(s["tip_force"], omega)[:, None]], 1)
+        reward = terms.sum(1)
+        factor = np.where(self.eval_mode, 1.0, self.curriculum_factor())
+        armed = self.steps >= GRACE_STEPS
+        with_obj = self.task is not None
+        train_fail = failures(errors, self.tip_threshold, factor, with_obj)
+        eval_fail = failures(errors, self.tip_threshold, 1.0, with_obj)
+        terminated = armed & np.any(list(train_fail.values()), axis=0)
+        self.failed_eval |= armed & np.any(list(eval_fail.values()), axis=0)
+        truncated = ~terminated & (self.frame >= self.bank.length[self.ref] - 1)
+        return {"reward": reward, "terms": dict(zip(self.terms, terms.T, strict=True)),
+                "errors": errors, "state": s, "terminated": terminated,
+                "truncated": truncated, "success": truncated & ~self.failed_eval,
+                "fail_reasons": {k: armed & v for k, v in train_fail.items()}}
+
+    def _g(self) -> np.ndarray:
+        return self.bank.offset[self.ref] + np.minimum(self.frame, self.bank.length[self.ref] - 1)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Batched simulator quantities in the bank's fused layout (world frame):
+        ``points`` (n, P, 3) wrist, tips, level-1, level-2[, object]; ``vel`` (n, V) wrist
+        linear, wrist angular, joints[, object linear, object angular]; ``rots`` (n, Q, 3, 3)
+        wrist[, object]; ``joint_pos``; ``tip_force`` (n, n_tips) N."""
+        ids, b = self.ids, self.bank
+        if self.n == 1:
+            d = self.datas[0]
+            qpos, qvel, site = d.qpos[None], d.qvel[None], d.site_xpos[None]
+            xmat = d.xmat[None]
+            axes = d.xaxis[ids.hinge_jnt][None]
+        else:
+            qpos = np.stack([d.qpos for d in self.datas])
+            qvel = np.stack([d.qvel for d in self.datas])
+            site = np.stack([d.site_xpos for d in self.datas])
+            xmat = np.stack([d.xmat for d in self.datas])
+            axes = np.stack([d.xaxis[ids.hinge_jnt] for d in self.datas])
+        rots = xmat[:, ids.rot_bodies].reshape(self.n, -1, 3, 3)
+        hv = qvel[:, ids.dadr]
+        vel = np.empty((self.n, b.vel.shape[1]))
+        vel[:, :3] = hv[:, :3]
+        vel[:, 3:6] = np.einsum("nij,ni->nj", axes, hv[:, 3:6])
+        vel[:, 6:6 + hv.shape[1] - 6] = hv[:, 6:]
+        s = {"points": site[:, ids.point_sites], "vel": vel, "rots": rots,
+             "joint_pos": qpos[:, ids.qadr[6:]]}
+        if self.task is not None:
+            o = ids.obj_dadr
+            vel[:, -6:-3] = qvel[:, o:o + 3]
+            vel[:, -3:] = np.einsum("nij,nj->ni", rots[:, 1], qvel[:, o + 3:o + 6])
+            sens = self.datas[0].sensordata[None] if self.n == 1 else np.stack(
+                [d.sensordata for d in self.datas])
+            force = sens[:, ids.force_adr]
+            s["tip_force"] = np.sqrt(np.einsum("nki,nki->nk", force, force))
+        return s
+
+    def errors(self, s: dict[str, np.ndarray], g: np.ndarray | None = None) -> dict[str, Any]:
+        """Tracking errors against the reference at each copy's current frame: per quantity
+        (n,) / (n, n_tips) and ``matrix`` (n, K) in the order of the imitation/object terms."""
+        b = self.bank
+        g = self._g() if g is None else g
+        dp = s["points"] - b.points[g]
+        dist = np.sqrt(np.einsum("npi,npi->np", dp, dp))
+        dv = np.abs(s["vel"] - b.vel[g])
+        sl = b.slices
+        e = {"wrist_pos": dist[:, 0], "wrist_rot": _angle(s["rots"][:, 0], b.rots[g, 0]),
+             "tips": dist[:, sl["tips"]], "level1": dist[:, sl["level1"]].mean(1),
+             "level2": dist[:, sl["level2"]].mean(1),
+             "wrist_linvel": dv[:, 0:3].sum(1), "wrist_angvel": dv[:, 3:6].sum(1),
+             "joint_vel": dv[:, sl["joint_vel"]].mean(1)}
+        if self.task is not None:
+            e["object_pos"] = dist[:, -1]
+            e["object_rot"] = object_rotation_error(s["rots"][:, 1], b.rots[g, 1], self.symmetry)
+            e["object_linvel"] = dv[:, -6:-3].sum(1)
+            e["object_angvel"] = dv[:, -3:].sum(1)
+        matrix = np.empty((self.n, len(self._alpha)))
+        for col, key in enumerate(self.terms[: len(self._alpha)]):
+            matrix[:, col] = e["tips"][:, self._tip_col[key]] if key in self._tip_col else e[key]
+        e["matrix"] = matrix
+        return e
+
+    def observe(self, s: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """(n, obs_dim) float32 observation; layout :attr:`obs_blocks`."""
+        s = self.state() if s is None else s
+        b, n, sl = self.bank, self.n, self.bank.slices
+        last = b.offset[self.ref] + b.length[self.ref] - 1
+        ahead = np.minimum(self._g()[:, None] + self._lookahead, last[:, None])
+        pts, rots = s["points"], s["rots"]
+        wrist_t = np.swapaxes(rots[:, 0], -1, -2)[:, None]
+        ref_pts = b.points[ahead] - pts[:, None]  # (n, k, P, 3)
+        parts = [
+            s["joint_pos"], s["vel"][:, sl["joint_vel"]], pts[:, 0], _rot6(rots[:, 0]),
+            s["vel"][:, 0:6],
+            ref_pts[:, :, 0].reshape(n, -1),
+            _rot6(wrist_t @ b.rots[ahead, 0]).reshape(n, -1),
+            ref_pts[:, :, sl["tips"]].reshape(n, -1),
+            (b.joint_pos[ahead] - s["joint_pos"][:, None]).reshape(n, -1),
+            (self.frame / np.maximum(b.length[self.ref] - 1, 1))[:, None],
+        ]
+        if self.task is not None:
+            obj_t = np.swapaxes(rots[:, 1], -1, -2)[:, None]
+            parts += [
+                pts[:, -1] - pts[:, 0], _rot6(rots[:, 1]), s["vel"][:, -6:],
+                s["tip_force"], np.broadcast_to(self.shape, (n, SHAPE_POINTS)),
+                ref_pts[:, :, -1].reshape(n, -1),
+                _rot6(obj_t @ b.rots[ahead, 1]).reshape(n, -1),
+            ]
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+
+def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
+    import copy
+
+    return copy.deepcopy(model)
+
+
+def with_overrides(config: CoreConfig, **kwargs) -> CoreConfig:
+    return replace(config, **kwargs)

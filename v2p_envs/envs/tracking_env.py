@@ -1,0 +1,162 @@
+"""``TrackingEnv``: a Gymnasium env that makes a floating robot hand track a RobotDemo reference.
+
+Stages (the paper's residual RL): ``stage="imitator"`` tracks the hand only (no objects in the
+scene; hand friction 4.0; all references of the hand, one drawn per reset); ``stage="residual"``
+tracks hand and object of one task (hand and object friction 2.0, table 0.1; MuJoCo takes the
+larger friction of two touching geoms, so hand-object contacts use 2.0, object-table 2.0 and
+hand-table the hand's value: the paper's Isaac Gym values average instead, see the README).
+
+Control: one step per reference frame (``control_decimation`` > 1 interpolates the reference),
+``substeps`` physics steps of ~2 ms each. Action in [-1, 1]^nu: position-actuator targets, the
+wrist's x, y, z mapped to a world box (``core.WRIST_POS_LO/HI``), its three Euler hinges to
++-``core.WRIST_ROT_LIMIT`` rad, each finger actuator to its control (joint) range.
+
+Observation (flat float32; ``env.unwrapped.obs_blocks`` lists (name, size) in order):
+``joint_pos, joint_vel`` (hand joints), ``wrist_pos (3), wrist_rot6 (6)`` (first two columns of
+the rotation matrix), ``wrist_linvel, wrist_angvel`` (world), then for each lookahead frame k in
+``lookahead`` the reference relative to the current state: ``ref_wrist_pos`` (world delta),
+``ref_wrist_rot6`` (R_wrist^T R_ref), ``ref_tips`` (world deltas of every fingertip),
+``ref_joint_pos`` (joint deltas), then ``phase`` (frame / last frame). This is the hand-only
+prefix (``hand_obs_dim``), the imitator's whole observation. The residual stage appends
+``object_pos_rel`` (object minus wrist), ``object_rot6``, ``object_linvel``, ``object_angvel``,
+``tip_force`` (N, net contact force of each fingertip link on the object), ``shape`` (32-point
+basis-point-set distances, m) and per lookahead ``ref_object_pos`` / ``ref_object_rot6``.
+
+Reward: :mod:`v2p_envs.envs.rewards` (``info["reward/<term>"]`` for every term; their sum is the
+reward). Termination: :mod:`v2p_envs.envs.termination`; ``truncated`` at the end of the
+reference; ``info["success"]`` (and SB3's ``info["is_success"]``) on the last step of an episode.
+Reset options: ``eval`` (frame 0, no randomisation, evaluation thresholds), ``start_frame``,
+``reference`` (index, imitator stage).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..hands import load_hand
+from ..tasks import get_task
+from .core import CoreConfig, TrackingCore
+from .loading import resolve_references
+
+STAGES = ("imitator", "residual")
+
+
+def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
+              config: CoreConfig | None, overrides: dict[str, Any]) -> TrackingCore:
+    from dataclasses import fields, replace
+
+    if stage not in STAGES:
+        raise ValueError(f"unknown stage {stage!r}; expected one of {STAGES}")
+    residual = stage == "residual"
+    if residual and task is None:
+        raise ValueError("the residual stage needs a task")
+    known = {f.name for f in fields(CoreConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise TypeError(f"unknown environment option(s) {unknown}; known: {sorted(known)}")
+    cfg = replace(config or CoreConfig(), residual=residual, **overrides)
+    from ..references import hand_key
+
+    hand_model = load_hand(hand_key(hand))
+    refs = resolve_references(task if residual else None, hand_model.name, reference)
+    return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n, config=cfg)
+
+
+def _info(core: TrackingCore, out: dict[str, Any] | None, i: int) -> dict[str, Any]:
+    info: dict[str, Any] = {"frame": int(core.frame[i]), "reference": int(core.ref[i])}
+    if out is None:
+        return info
+    for key, value in out["terms"].items():
+        info[f"reward/{key}"] = float(value[i])
+    for key in ("wrist_pos", "wrist_rot", "level1", "level2", "object_pos", "object_rot"):
+        if key in out["errors"]:
+            info[f"error/{key}"] = float(out["errors"][key][i])
+    for k, finger in enumerate(core.hand.fingers):
+        info[f"error/tip_{finger}"] = float(out["errors"]["tips"][i, k])
+    if out["terminated"][i]:
+        info["fail_reasons"] = [k for k, v in out["fail_reasons"].items() if v[i]]
+    if out["terminated"][i] or out["truncated"][i]:
+        info["success"] = info["is_success"] = bool(out["success"][i])
+    return info
+
+
+class TrackingEnv(gym.Env):
+    """One tracking environment; the module docstring documents spaces, reward and resets."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, task: str | None = None, hand: str = "xhand", stage: str = "residual",
+                 reference: Any = "gt", eval_mode: bool = False, render_mode: str | None = None,
+                 render_size: tuple[int, int] = (320, 240), camera: str = "front",
+                 config: CoreConfig | None = None, **options: Any) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r} unsupported; use 'rgb_array' or None")
+        self.core = make_core(task, hand, stage, reference, 1, config, options)
+        self.stage, self.eval_mode = stage, bool(eval_mode)
+        self.render_mode, self.render_size, self.camera = render_mode, render_size, camera
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}
+        nu = self.core.model.nu
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (nu,), np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.core.obs_dim,),
+                                                np.float32)
+        self._renderer = None
+
+    @property
+    def obs_blocks(self) -> list[tuple[str, int]]:
+        return self.core.obs_blocks
+
+    @property
+    def hand_obs_dim(self) -> int:
+        return self.core.hand_obs_dim
+
+    def reference_action(self) -> np.ndarray:
+        """The zero-residual replay's action for the current state (float32)."""
+        return self.core.reference_action()[0].astype(np.float32)
+
+    def set_curriculum_factor(self, factor: float | None) -> None:
+        """Fix the termination threshold factor (None: back to the configured schedule)."""
+        self.core.factor_override = None if factor is None else float(factor)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        eval_mode = bool(options.pop("eval", self.eval_mode))
+        self.core.reset(0, self.np_random, eval_mode, ref=options.pop("reference", None),
+                        start=options.pop("start_frame", None))
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}")
+        return self.core.observe()[0], _info(self.core, None, 0)
+
+    def step(self, action: np.ndarray):
+        action = np.asarray(action, dtype=float)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action shape {action.shape} != {self.action_space.shape}")
+        if not np.isfinite(action).all():
+            raise ValueError("action contains NaN or inf")
+        out = self.core.step(action[None])
+        obs = self.core.observe(out["state"])[0]
+        return (obs, float(out["reward"][0]), bool(out["terminated"][0]),
+                bool(out["truncated"][0]), _info(self.core, out, 0))
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        import mujoco
+
+        if self._renderer is None:
+            w, h = self.render_size
+            model = self.core.models[0]
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, w)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, h)
+            self._renderer = mujoco.Renderer(model, height=h, width=w)
+        self._renderer.update_scene(self.core.datas[0], camera=self.camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.core.close()
