@@ -268,3 +268,17 @@ def test_check_env_on_every_registered_id(env_id):
     check_env(env.unwrapped, skip_render_check=True)
     sb3_check_env(env, warn=True, skip_render_check=True)
     env.close()
+
+
+def test_a_diverged_simulation_ends_the_episode_with_zero_reward(orange_xhand):
+    import mujoco
+
+    env = orange_xhand
+    env.reset(seed=0, options={"eval": True})
+    core = env.core
+    # Make the next step blow up: a NaN velocity makes MuJoCo reset the data mid-step.
+    core.datas[0].qvel[core.ids.dadr[0]] = np.nan
+    *_, reward, term, trunc, info = env.step(env.reference_action())
+    assert term and reward == 0.0 and "physics" in info["fail_reasons"]
+    assert np.isfinite(core.datas[0].qpos).all()
+    assert core.datas[0].warning[mujoco.mjtWarning.mjWARN_BADQACC].number >= 0

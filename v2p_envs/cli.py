@@ -219,6 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="out/demo", help="output folder")
     p.add_argument("--task", default="place_orange", help="shipped task demo to retarget")
     p.set_defaults(func=cmd_demo)
+
+    from .cli_envs import add_parsers
+
+    add_parsers(sub)  # build, replay, bench
     return parser
 
 

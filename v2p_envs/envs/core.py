@@ -34,6 +34,9 @@ WRIST_POS_LO = np.array([-0.7, -0.7, -0.1])
 WRIST_POS_HI = np.array([0.7, 0.7, 0.9])
 WRIST_ROT_LIMIT = 4.0
 SHAPE_POINTS = 32
+# Simulation time of reference frame 0. MuJoCo resets a diverged data to time 0, so an offset
+# makes every such reset visible as time running backwards (see TrackingCore.physics).
+_TIME_ORIGIN_S = 1000.0
 SHAPE_RADIUS_M = 0.15
 
 
@@ -130,6 +133,7 @@ class TrackingCore:
         self._add_sensors(spec)
         self.model = spec.compile()
         self._set_friction(self.model, list(info.object_bodies))
+        self._disarm_arm_stub(self.model)
         self.ids = self._find_ids(references[0])
         ctrl = [self._reference_ctrl(r) for r in references]
         if self.cfg.control_decimation > 1:
@@ -195,6 +199,18 @@ class TrackingCore:
                 model.geom_friction[g, 0] = self.cfg.friction_hand
             elif body in objects:
                 model.geom_friction[g, 0] = self.cfg.object_friction
+
+    def _disarm_arm_stub(self, model: mujoco.MjModel) -> None:
+        """No collisions for a root body that is not the palm (Shadow's forearm): on a robot it
+        is the arm's flange, and the references are retargeted for the hand alone, so the stub
+        would otherwise plough through the table (measured: Shadow's forearm 2 cm in the table
+        at the start of PourCup)."""
+        if self.hand.root_body == self.hand.palm_body:
+            return
+        root = model.body(self.prefix + self.hand.root_body).id
+        for g in range(model.ngeom):
+            if model.geom_bodyid[g] == root:
+                model.geom_contype[g] = model.geom_conaffinity[g] = 0
 
     def _find_ids(self, reference: RobotDemo) -> _Ids:
         m, p, hand = self.model, self.prefix, self.hand
@@ -334,6 +350,7 @@ class TrackingCore:
                     data.qvel[dadr:dadr + 3] = bank.object_linvel[g]
                     data.qvel[dadr + 3:dadr + 6] = bank.object_rot[g].T @ bank.object_angvel[g]
         data.ctrl[self.ids.act] = bank.ctrl[g]
+        data.time = _TIME_ORIGIN_S + start * self.dt
         data.qacc_warmstart[:] = 0.0
         mujoco.mj_forward(model, data)
         data.qacc_warmstart[:] = data.qacc
@@ -360,8 +377,10 @@ class TrackingCore:
                 "object_bodies": np.array(body, dtype=int)}
 
     # ------------------------------------------------------------------ step
-    def physics(self, ctrl: np.ndarray) -> None:
-        """Advance every copy by one control step with ``ctrl`` (n, nu) held."""
+    def physics(self, ctrl: np.ndarray) -> np.ndarray:
+        """Advance every copy by one control step with ``ctrl`` (n, nu) held. Returns (n,)
+        True where the simulation diverged: MuJoCo then resets that copy's data (time 0)."""
+        t_before = np.array([d.time for d in self.datas])
         act = self.ids.act
         if self.n == 1:
             m, d = self.models[0], self.datas[0]
@@ -375,6 +394,10 @@ class TrackingCore:
         for m, d in zip(self.models, self.datas, strict=True):
             mujoco.mj_forward(m, d)
             d.qacc_warmstart[:] = d.qacc
+        t_after = np.array([d.time for d in self.datas])
+        # Normal: time advanced by exactly one control step. After a divergence MuJoCo reset
+        # the data (time 0) mid-step, so less time has passed than the step's substeps.
+        return t_after < t_before + self.dt - 0.5 * self.dt / self.substeps
 
     def _rollout(self, ctrl: np.ndarray) -> None:
         from mujoco import rollout
@@ -398,7 +421,7 @@ class TrackingCore:
     def step(self, action: np.ndarray) -> dict[str, Any]:
         """Apply actions (n, nu) in [-1, 1]; returns the batch's rewards, flags and errors."""
         action = np.asarray(action, dtype=float).reshape(self.n, -1)
-        self.physics(self.ctrl_from_action(action))
+        diverged = self.physics(self.ctrl_from_action(action))
         self.last_action = action
         self.frame += 1
         self.steps += 1
@@ -416,13 +439,16 @@ class TrackingCore:
         with_obj = self.task is not None
         train_fail = failures(errors, self.tip_threshold, factor, with_obj)
         eval_fail = failures(errors, self.tip_threshold, 1.0, with_obj)
-        terminated = armed & np.any(list(train_fail.values()), axis=0)
-        self.failed_eval |= armed & np.any(list(eval_fail.values()), axis=0)
+        train_fail["physics"] = diverged  # a diverged copy was reset by MuJoCo: end it
+        eval_fail["physics"] = diverged
+        reward = np.where(diverged, 0.0, reward)
+        terminated = diverged | (armed & np.any(list(train_fail.values()), axis=0))
+        self.failed_eval |= diverged | (armed & np.any(list(eval_fail.values()), axis=0))
         truncated = ~terminated & (self.frame >= self.bank.length[self.ref] - 1)
         return {"reward": reward, "terms": dict(zip(self.terms, terms.T, strict=True)),
                 "errors": errors, "state": s, "terminated": terminated,
                 "truncated": truncated, "success": truncated & ~self.failed_eval,
-                "fail_reasons": {k: armed & v for k, v in train_fail.items()}}
+                "fail_reasons": {k: (armed | diverged) & v for k, v in train_fail.items()}}
 
     def _g(self) -> np.ndarray:
         return self.bank.offset[self.ref] + np.minimum(self.frame, self.bank.length[self.ref] - 1)

@@ -1,4 +1,4 @@
-"""Reward terms: pure functions of tracking errors, with the paper's scales and weights in one table.
+"""Reward terms: pure functions of tracking errors; the paper's scales and weights in one table.
 
 ``r_imit = sum_k w_k exp(-alpha_k * e_k)`` (paper, "Residual Reinforcement Learning", and the
 appendix table "Hyperparameter Scales and Weights of the Reward Function Components"). The error
