@@ -282,3 +282,46 @@ def test_a_diverged_simulation_ends_the_episode_with_zero_reward(orange_xhand):
     assert term and reward == 0.0 and "physics" in info["fail_reasons"]
     assert np.isfinite(core.datas[0].qpos).all()
     assert core.datas[0].warning[mujoco.mjtWarning.mjWARN_BADQACC].number >= 0
+
+
+def test_sb3_vec_env_adapter_reports_episodes_like_monitor():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from v2p_envs.envs.sb3 import SB3VecEnv
+
+    env = SB3VecEnv(2, task="place_orange", hand="xhand", action_mode="residual")
+    env.seed(3)
+    venv = VecNormalize(env)
+    obs = venv.reset()
+    assert obs.shape == (2, env.observation_space.shape[0])
+    done_infos = []
+    for _ in range(60):
+        actions = np.ones((2, env.action_space.shape[0]), np.float32)  # drive off the reference
+        obs, reward, done, infos = venv.step(actions)
+        done_infos += [info for d, info in zip(done, infos, strict=True) if d]
+        if len(done_infos) >= 2:
+            break
+    assert done_infos, "a full-scale residual must lose the reference and end episodes"
+    info = done_infos[0]
+    assert {"terminal_observation", "episode", "is_success", "TimeLimit.truncated"} <= set(info)
+    assert info["episode"]["l"] >= GRACE_STEPS and info["is_success"] is False
+    venv.close()
+
+
+def test_sb3_imitator_checkpoint_as_the_base_of_a_task_env(tmp_path):
+    from stable_baselines3 import PPO
+
+    imitate = TrackingEnv(None, "allegro", stage="imitator")
+    model = PPO("MlpPolicy", imitate, n_steps=16, batch_size=16, n_epochs=1, seed=0,
+                device="cpu")
+    model.learn(16)
+    model.save(tmp_path / "imitator.zip")
+    imitate.close()
+    env = gym.make("V2P/StackBlocks-Allegro-v0", base=str(tmp_path / "imitator.zip"))
+    obs, _ = env.reset(seed=0)
+    inner = env.unwrapped
+    nu = env.action_space.shape[0]
+    prefix = obs[: inner.hand_obs_dim]
+    expected, _ = model.predict(prefix, deterministic=True)
+    np.testing.assert_allclose(obs[-nu:], np.clip(expected, -1, 1), atol=1e-6)
+    env.close()

@@ -62,14 +62,30 @@ def raw_rates(env: TrackingEnv, n_copies: int, threads: int) -> dict[str, float]
             "episode_steps": len(ctrls)}
 
 
-def _time_single(env: TrackingEnv, steps: int) -> float:
-    env.reset(seed=0, options={"eval": True})
-    t = time.perf_counter()
-    for _ in range(steps):
-        *_, term, trunc, _ = env.step(env.reference_action())
-        if term or trunc:
-            env.reset(options={"eval": True})
-    return steps / (time.perf_counter() - t)
+def _time_single(env: TrackingEnv, steps: int) -> tuple[float, float]:
+    """(control steps/s, Python time / physics time): physics = the time spent in the core's
+    ``physics`` (substeps + the closing ``mj_forward``), measured inside the same run."""
+    core = env.core
+    inner, spent = core.physics, [0.0]
+
+    def timed(ctrl: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        out = inner(ctrl)
+        spent[0] += time.perf_counter() - t0
+        return out
+
+    core.physics = timed
+    try:
+        env.reset(seed=0, options={"eval": True})
+        t = time.perf_counter()
+        for _ in range(steps):
+            *_, term, trunc, _ = env.step(env.reference_action())
+            if term or trunc:
+                env.reset(options={"eval": True})
+        total = time.perf_counter() - t
+    finally:
+        core.physics = inner
+    return steps / total, (total - spent[0]) / spent[0]
 
 
 def _time_vector(vec: Any, steps: int, actions: Any) -> float:
@@ -90,9 +106,8 @@ def bench_env(task: str = "place_orange", hand: str = "xhand", sizes: tuple[int,
     raw = raw_rates(single, max(sizes), threads)
     sub = raw["substeps"]
     out: dict[str, Any] = {"task": task, "hand": hand, **raw}
-    out["env_1"] = _time_single(single, steps)
+    out["env_1"], out["python_overhead_env_1"] = _time_single(single, steps)
     out["ratio_env_1_vs_raw_1thread"] = out["env_1"] * sub / raw["raw_1thread"]
-    out["python_overhead_env_1"] = raw["raw_1thread"] / (out["env_1"] * sub) - 1.0
     single.close()
     for n in sizes:
         vec = TrackingVectorEnv(n, task, hand, eval_mode=True, n_threads=threads, **cfg)
