@@ -64,28 +64,29 @@ def raw_rates(env: TrackingEnv, n_copies: int, threads: int) -> dict[str, float]
 
 def _time_single(env: TrackingEnv, steps: int) -> tuple[float, float]:
     """(control steps/s, Python time / physics time): physics = the time spent in the core's
-    ``physics`` (substeps + the closing ``mj_forward``), measured inside the same run."""
+    ``physics`` (substeps + the closing ``mj_forward``), measured inside the same run as thread
+    CPU time, so that other processes on the machine do not bias the split."""
     core = env.core
     inner, spent = core.physics, [0.0]
 
     def timed(ctrl: np.ndarray) -> np.ndarray:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         out = inner(ctrl)
-        spent[0] += time.perf_counter() - t0
+        spent[0] += time.thread_time() - t0
         return out
 
     core.physics = timed
     try:
         env.reset(seed=0, options={"eval": True})
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.thread_time()
         for _ in range(steps):
             *_, term, trunc, _ = env.step(env.reference_action())
             if term or trunc:
                 env.reset(options={"eval": True})
-        total = time.perf_counter() - t
+        total, cpu = time.perf_counter() - t, time.thread_time() - cpu
     finally:
         core.physics = inner
-    return steps / total, (total - spent[0]) / spent[0]
+    return steps / total, (cpu - spent[0]) / spent[0]
 
 
 def _time_vector(vec: Any, steps: int, actions: Any) -> float:

@@ -25,7 +25,7 @@ from ..sim.scene import SceneConfig, build_scene
 from . import rewards as R
 from .randomize import Randomization, apply_randomization
 from .reference_bank import ReferenceBank
-from .termination import GRACE_STEPS, Curriculum, failures, tip_thresholds
+from .termination import GRACE_STEPS, Curriculum, exceeded, thresholds
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 # Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
@@ -143,14 +143,23 @@ class TrackingCore:
             self.object_def)
         self.symmetry = self.object_def.symmetry if self.object_def is not None else "none"
         self.shape = shape_encoding(self.object_def) if self.object_def is not None else None
+        self._shape_rows = None if self.shape is None else np.tile(self.shape, (self.n, 1))
         self._ctrl_lo, self._ctrl_hi = self._ctrl_range()
         self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual)
         kernel_terms = [t for t in self.terms if t != "contact"]
         self._alpha = np.array([R.REWARD_TABLE[t].alpha for t in kernel_terms])
         self._weight = np.array([R.REWARD_TABLE[t].weight for t in kernel_terms])
-        self._tip_col = {f"tip_{f}": k for k, f in enumerate(hand.fingers)}
+        order = ["wrist_pos", "wrist_rot", *[f"tip_{f}" for f in hand.fingers], "level1",
+                 "level2", "wrist_linvel", "wrist_angvel", "joint_vel"]
+        if task is not None:
+            order += ["object_pos", "object_rot", "object_linvel", "object_angvel"]
+        if order != kernel_terms:  # the fused error matrix relies on this column order
+            raise RuntimeError(f"reward term order {kernel_terms} != error columns {order}")
         self._lookahead = np.array(self.cfg.lookahead)[None]
-        self.tip_threshold = tip_thresholds(tuple(hand.fingers))
+        self.error_columns = kernel_terms
+        self.error_index = {name: k for k, name in enumerate(kernel_terms)}
+        self._check_cols, self._check_thr, self._check_why = thresholds(kernel_terms)
+        self._fused_error_maps()
         randomized = self.cfg.randomization is not None and self.cfg.randomization.enabled
         # Under DR every copy owns a model (self.model stays nominal); otherwise they share one.
         self.models = [_copy_model(self.model) if randomized else self.model
@@ -429,26 +438,28 @@ class TrackingCore:
         s = self.state()
         g = self._g()
         errors = self.errors(s, g)
-        terms = R.kernels(errors["matrix"], self._alpha, self._weight)
+        terms = R.kernels(errors, self._alpha, self._weight)
         if self.task is not None:
             omega = R.proximity_weights(self.bank.tip_surface_m[g])
             terms = np.concatenate([terms, R.contact_reward(s["tip_force"], omega)[:, None]], 1)
-        reward = terms.sum(1)
+        reward = np.where(diverged, 0.0, terms.sum(1))
         factor = np.where(self.eval_mode, 1.0, self.curriculum_factor())
         armed = self.steps >= GRACE_STEPS
-        with_obj = self.task is not None
-        train_fail = failures(errors, self.tip_threshold, factor, with_obj)
-        eval_fail = failures(errors, self.tip_threshold, 1.0, with_obj)
-        train_fail["physics"] = diverged  # a diverged copy was reset by MuJoCo: end it
-        eval_fail["physics"] = diverged
-        reward = np.where(diverged, 0.0, reward)
-        terminated = diverged | (armed & np.any(list(train_fail.values()), axis=0))
-        self.failed_eval |= diverged | (armed & np.any(list(eval_fail.values()), axis=0))
+        checked = errors[:, self._check_cols]
+        over = exceeded(checked, self._check_thr, factor)
+        over_eval = over if (factor == 1.0).all() else exceeded(checked, self._check_thr, 1.0)
+        terminated = diverged | (armed & over.any(1))
+        self.failed_eval |= diverged | (armed & over_eval.any(1))
         truncated = ~terminated & (self.frame >= self.bank.length[self.ref] - 1)
         return {"reward": reward, "terms": dict(zip(self.terms, terms.T, strict=True)),
                 "errors": errors, "state": s, "terminated": terminated,
                 "truncated": truncated, "success": truncated & ~self.failed_eval,
-                "fail_reasons": {k: (armed | diverged) & v for k, v in train_fail.items()}}
+                "over": over & armed[:, None], "diverged": diverged}
+
+    def fail_reasons(self, out: dict[str, Any], i: int) -> list[str]:
+        """Why copy ``i`` terminated in the step that returned ``out``."""
+        why = sorted({self._check_why[k] for k in np.flatnonzero(out["over"][i])})
+        return ["physics", *why] if out["diverged"][i] else why
 
     def _g(self) -> np.ndarray:
         return self.bank.offset[self.ref] + np.minimum(self.frame, self.bank.length[self.ref] - 1)
@@ -488,30 +499,57 @@ class TrackingCore:
             s["tip_force"] = np.sqrt(np.einsum("nki,nki->nk", force, force))
         return s
 
-    def errors(self, s: dict[str, np.ndarray], g: np.ndarray | None = None) -> dict[str, Any]:
-        """Tracking errors against the reference at each copy's current frame: per quantity
-        (n,) / (n, n_tips) and ``matrix`` (n, K) in the order of the imitation/object terms."""
+    def _fused_error_maps(self) -> None:
+        """Linear maps from point distances (P), velocity errors (V) and rotation angles (Q) to
+        the error columns: three matmuls give every term (means and sums included)."""
+        b, cols = self.bank, self.error_columns
+        n_pts, n_vel, n_rot = b.points.shape[1], b.vel.shape[1], b.rots.shape[1]
+        sl = b.slices
+        a = np.zeros((n_pts, len(cols)))
+        v = np.zeros((n_vel, len(cols)))
+        r = np.zeros((n_rot, len(cols)))
+        for k, name in enumerate(cols):
+            if name == "wrist_pos":
+                a[0, k] = 1.0
+            elif name.startswith("tip_"):
+                a[sl["tips"].start + list(self.hand.fingers).index(name[4:]), k] = 1.0
+            elif name in ("level1", "level2"):
+                rows = np.arange(n_pts)[sl[name]]
+                a[rows, k] = 1.0 / len(rows)
+            elif name == "object_pos":
+                a[n_pts - 1, k] = 1.0
+            elif name == "wrist_rot":
+                r[0, k] = 1.0
+            elif name == "object_rot":
+                r[1, k] = 1.0
+            else:
+                span = {"wrist_linvel": slice(0, 3), "wrist_angvel": slice(3, 6),
+                        "joint_vel": sl["joint_vel"], "object_linvel": slice(n_vel - 6, n_vel - 3),
+                        "object_angvel": slice(n_vel - 3, n_vel)}[name]
+                rows = np.arange(n_vel)[span]
+                # L1 for the wrist/object velocity vectors; mean |.| over the hand's joints
+                v[rows, k] = 1.0 / len(rows) if name == "joint_vel" else 1.0
+        self._map_pts, self._map_vel, self._map_rot = a, v, r
+
+    def errors(self, s: dict[str, np.ndarray], g: np.ndarray | None = None) -> np.ndarray:
+        """(n, K) tracking errors against each copy's current reference frame, columns
+        :attr:`error_columns` (the kernel terms of the reward, in their table order): L2 of
+        positions (mean over a level's keypoints), geodesic angles (object: up to symmetry),
+        L1 of velocity vectors, mean |error| of the joint velocities."""
         b = self.bank
         g = self._g() if g is None else g
         dp = s["points"] - b.points[g]
         dist = np.sqrt(np.einsum("npi,npi->np", dp, dp))
         dv = np.abs(s["vel"] - b.vel[g])
-        sl = b.slices
-        e = {"wrist_pos": dist[:, 0], "wrist_rot": _angle(s["rots"][:, 0], b.rots[g, 0]),
-             "tips": dist[:, sl["tips"]], "level1": dist[:, sl["level1"]].mean(1),
-             "level2": dist[:, sl["level2"]].mean(1),
-             "wrist_linvel": dv[:, 0:3].sum(1), "wrist_angvel": dv[:, 3:6].sum(1),
-             "joint_vel": dv[:, sl["joint_vel"]].mean(1)}
+        ang = np.empty((self.n, self._map_rot.shape[0]))
+        ang[:, 0] = _angle(s["rots"][:, 0], b.rots[g, 0])
         if self.task is not None:
-            e["object_pos"] = dist[:, -1]
-            e["object_rot"] = object_rotation_error(s["rots"][:, 1], b.rots[g, 1], self.symmetry)
-            e["object_linvel"] = dv[:, -6:-3].sum(1)
-            e["object_angvel"] = dv[:, -3:].sum(1)
-        matrix = np.empty((self.n, len(self._alpha)))
-        for col, key in enumerate(self.terms[: len(self._alpha)]):
-            matrix[:, col] = e["tips"][:, self._tip_col[key]] if key in self._tip_col else e[key]
-        e["matrix"] = matrix
-        return e
+            ang[:, 1] = object_rotation_error(s["rots"][:, 1], b.rots[g, 1], self.symmetry)
+        # einsum's own loops, not BLAS: a row's result must not depend on the batch size
+        # (gemv vs gemm sum in different orders), or copy i would differ from a single env
+        return (np.einsum("np,pk->nk", dist, self._map_pts)
+                + np.einsum("nv,vk->nk", dv, self._map_vel)
+                + np.einsum("nq,qk->nk", ang, self._map_rot))
 
     def observe(self, s: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """(n, obs_dim) float32 observation; layout :attr:`obs_blocks`."""
@@ -535,7 +573,7 @@ class TrackingCore:
             obj_t = np.swapaxes(rots[:, 1], -1, -2)[:, None]
             parts += [
                 pts[:, -1] - pts[:, 0], _rot6(rots[:, 1]), s["vel"][:, -6:],
-                s["tip_force"], np.broadcast_to(self.shape, (n, SHAPE_POINTS)),
+                s["tip_force"], self._shape_rows,
                 ref_pts[:, :, -1].reshape(n, -1),
                 _rot6(obj_t @ b.rots[ahead, 1]).reshape(n, -1),
             ]

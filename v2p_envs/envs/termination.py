@@ -36,20 +36,22 @@ class Curriculum:
         return float(self.start + (1.0 - self.start) * frac)
 
 
-def tip_thresholds(fingers: tuple[str, ...]) -> np.ndarray:
-    return np.array([TIP_THRESHOLDS_M[f] for f in fingers])
+def thresholds(columns: list[str]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """For error columns named like the reward terms: (indices of the checked columns, their
+    evaluation thresholds, the failure reason of each: tips / level1 / level2 / object_*)."""
+    idx, thr, why = [], [], []
+    for k, name in enumerate(columns):
+        if name.startswith("tip_"):
+            idx.append(k), thr.append(TIP_THRESHOLDS_M[name[4:]]), why.append("tips")
+        elif name in ("level1", "level2", "object_pos", "object_rot"):
+            value = {"level1": LEVEL1_THRESHOLD_M, "level2": LEVEL2_THRESHOLD_M,
+                     "object_pos": OBJECT_POS_THRESHOLD_M,
+                     "object_rot": OBJECT_ROT_THRESHOLD_RAD}[name]
+            idx.append(k), thr.append(value), why.append(name)
+    return np.array(idx), np.array(thr), why
 
 
-def failures(errors: dict[str, np.ndarray], tip_threshold: np.ndarray, factor: float | np.ndarray,
-             with_object: bool) -> dict[str, np.ndarray]:
-    """Boolean (N,) per failure reason at threshold scale ``factor`` (scalar or (N,))."""
+def exceeded(errors: np.ndarray, threshold: np.ndarray, factor: float | np.ndarray) -> np.ndarray:
+    """(N, m) errors of the checked columns vs thresholds (m,) x factor (scalar or (N,))."""
     f = np.asarray(factor, dtype=float)
-    out = {
-        "tips": (errors["tips"] > tip_threshold * f[..., None]).any(-1),
-        "level1": errors["level1"] > LEVEL1_THRESHOLD_M * f,
-        "level2": errors["level2"] > LEVEL2_THRESHOLD_M * f,
-    }
-    if with_object:
-        out["object_pos"] = errors["object_pos"] > OBJECT_POS_THRESHOLD_M * f
-        out["object_rot"] = errors["object_rot"] > OBJECT_ROT_THRESHOLD_RAD * f
-    return out
+    return errors > threshold * (f[..., None] if f.ndim else f)

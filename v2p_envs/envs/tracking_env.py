@@ -71,13 +71,11 @@ def _info(core: TrackingCore, out: dict[str, Any] | None, i: int) -> dict[str, A
         return info
     for key, value in out["terms"].items():
         info[f"reward/{key}"] = float(value[i])
-    for key in ("wrist_pos", "wrist_rot", "level1", "level2", "object_pos", "object_rot"):
-        if key in out["errors"]:
-            info[f"error/{key}"] = float(out["errors"][key][i])
-    for k, finger in enumerate(core.hand.fingers):
-        info[f"error/tip_{finger}"] = float(out["errors"]["tips"][i, k])
+    row = out["errors"][i]
+    for k, key in enumerate(core.error_columns):
+        info[f"error/{key}"] = float(row[k])
     if out["terminated"][i]:
-        info["fail_reasons"] = [k for k, v in out["fail_reasons"].items() if v[i]]
+        info["fail_reasons"] = core.fail_reasons(out, i)
     if out["terminated"][i] or out["truncated"][i]:
         info["success"] = info["is_success"] = bool(out["success"][i])
     return info
