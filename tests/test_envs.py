@@ -12,7 +12,7 @@ from v2p_envs.envs import rewards as R
 from v2p_envs.envs.registration import HAND_ENV_NAMES, TASK_ENV_NAMES, env_table
 from v2p_envs.envs.termination import GRACE_STEPS
 from v2p_envs.envs.vector_env import TrackingVectorEnv
-from v2p_envs.references import MissingReferenceError, reference_path
+from v2p_envs.references import MissingReferenceError, load_reference, reference_path
 from v2p_envs.wrappers import ResidualAction
 
 
@@ -324,4 +324,34 @@ def test_sb3_imitator_checkpoint_as_the_base_of_a_task_env(tmp_path):
     prefix = obs[: inner.hand_obs_dim]
     expected, _ = model.predict(prefix, deterministic=True)
     np.testing.assert_allclose(obs[-nu:], np.clip(expected, -1, 1), atol=1e-6)
+    env.close()
+
+
+def test_record_video_wrapper_writes_an_mp4(tmp_path):
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    env = gym.make("V2P/PlaceOrange-XHand-v0", render_mode="rgb_array",
+                   render_size=(160, 120))
+    env = RecordVideo(env, str(tmp_path), episode_trigger=lambda ep: True,
+                      disable_logger=True)
+    env.reset(seed=0, options={"eval": True, "start_frame": 150})
+    for _ in range(6):
+        *_, term, trunc, _ = env.step(np.zeros(env.action_space.shape, np.float32))
+        if term or trunc:
+            break
+    env.close()
+    assert list(tmp_path.glob("*.mp4"))
+
+
+def test_control_decimation_interpolates_the_reference():
+    env = TrackingEnv("place_orange", "arti_mano", control_decimation=2, randomization=None)
+    core = env.core
+    frames = load_reference("place_orange", "arti_mano").n_frames
+    assert core.bank.length[0] == 2 * (frames - 1) + 1
+    assert core.dt == pytest.approx(1 / 60)
+    env.reset(seed=0, options={"eval": True})
+    for _ in range(20):
+        *_, term, trunc, info = env.step(env.reference_action())
+    assert not term and info["error/wrist_pos"] < 0.01
     env.close()
