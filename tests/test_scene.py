@@ -94,3 +94,36 @@ def test_rotation_error_respects_object_symmetry():
     assert symmetric_rotation_error(spin_z, ident, "axial_z")[0] == pytest.approx(0.0, abs=1e-7)
     assert symmetric_rotation_error(tilt_x, ident, "axial_z")[0] == pytest.approx(0.5)
     assert symmetric_rotation_error(tilt_x, ident, "spherical")[0] == 0.0
+
+
+@pytest.mark.parametrize("hand_name", HAND_NAMES)
+def test_wrist_pd_carries_a_payload_critically_damped(hand_name):
+    from v2p_envs.sim.scene import wrist_gains
+
+    hand = load_hand(hand_name)
+    cfg = SceneConfig()
+    gains = wrist_gains(hand, cfg)
+    own = hand.wrist_gains()
+    mass = own["kv_pos"] ** 2 / (4 * own["kp_pos"])  # the hand's own gains: critically damped
+    assert mass == pytest.approx(hand.total_mass_kg, rel=1e-6)
+    moved = mass + cfg.wrist_payload_kg
+    assert gains["kp"][0] == pytest.approx(moved * cfg.wrist_omega_rad_s**2)
+    for kp, kv in zip(gains["kp"], gains["kv"], strict=True):
+        assert kv == pytest.approx(2 * np.sqrt(kp * kp / cfg.wrist_omega_rad_s**2))
+    spec, info = build_scene("hold_microphone", hand, cfg)
+    model = spec.compile()
+    for k, name in enumerate(hand.wrist_actuator_names):
+        a = model.actuator(info.hand_prefix + name).id
+        assert model.actuator_gainprm[a, 0] == pytest.approx(gains["kp"][k])
+        assert -model.actuator_biasprm[a, 2] == pytest.approx(gains["kv"][k])
+    # a 1 kg payload hanging on the wrist sags it by g / omega^2 at most (4 mm)
+    data = mujoco.MjData(model)
+    z = model.joint(info.hand_prefix + "wrist_z")
+    data.qpos[z.qposadr[0]] = data.ctrl[model.actuator(info.hand_prefix + "a_wrist_z").id] = 0.3
+    for _ in range(400):
+        data.xfrc_applied[model.body(info.hand_prefix + hand.root_body).id, 2] = -9.81
+        mujoco.mj_step(model, data)
+    assert 0.3 - data.qpos[z.qposadr[0]] < 9.81 / cfg.wrist_omega_rad_s**2 + 1e-3
+    legacy = build_scene("hold_microphone", hand, SceneConfig(wrist_omega_rad_s=None))[0].compile()
+    a = legacy.actuator(info.hand_prefix + "a_wrist_x").id
+    assert legacy.actuator_gainprm[a, 0] == pytest.approx(own["kp_pos"])

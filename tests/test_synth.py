@@ -81,6 +81,32 @@ def test_squeeze_presses_contact_tips_into_the_object(orange):
     assert pressed.history[-1]["stage"] == "squeeze"
 
 
+def test_squeeze_ramps_in_and_out():
+    from v2p_envs.synth.build import squeeze_profile
+
+    contact = np.zeros((40, 5), dtype=bool)
+    contact[10:30, 1] = True
+    profile = squeeze_profile(contact, fps=30.0, ramp_s=0.2)  # 6 frames
+    assert (profile[:, [0, 2, 3, 4]] == 0).all() and (profile[:10, 1] == 0).all()
+    assert 0 < profile[10, 1] < profile[12, 1] < 1 and profile[15:25, 1].min() == 1.0
+    assert 0 < profile[29, 1] < 1 and (profile[30:, 1] == 0).all()
+    assert (np.diff(profile[10:16, 1]) > 0).all()
+
+
+def test_gt_demo_closes_then_holds_before_lifting(orange):
+    from v2p_envs.synth.task_motion import SQUEEZE_S, object_path
+
+    phase = np.array(object_path("place_orange").phase)
+    holding = orange.contact.any(axis=1)
+    grasp = np.flatnonzero(phase == "grasp")
+    # contact (and the squeeze) starts in the grasp phase, a squeeze hold before the lift
+    held_in_grasp = holding[grasp]
+    assert held_in_grasp[-1] and not held_in_grasp[0]
+    assert held_in_grasp.sum() == pytest.approx(SQUEEZE_S * 30.0, abs=1.5)
+    wrist = np.linalg.norm(np.diff(orange.wrist_pos, axis=0), axis=1)
+    assert wrist.max() < 0.02  # m per frame: no jumps anywhere (the old clearance back-off)
+
+
 def test_shipped_files_regenerate_identically(orange):
     folder = data_dir("trajectories") / "place_orange"
     shipped = HumanDemo.load(folder / "human_gt.npz")

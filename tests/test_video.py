@@ -278,3 +278,35 @@ def test_save_video_writes_mp4_and_npz(static_video: VideoFrames, tmp_path) -> N
 def test_filmstrip(static_video: VideoFrames) -> None:
     strip = filmstrip(static_video, n=4)
     assert strip.size == (4 * SIZE[0], SIZE[1] + 20)
+
+
+def test_clip_and_millimetre_depth(static_video: VideoFrames, tmp_path) -> None:
+    if not all(importlib.util.find_spec(m) for m in ("imageio", "imageio_ffmpeg")):
+        pytest.skip("imageio / imageio-ffmpeg not installed: pip install 'v2p-envs[video]'")
+    part = static_video.clip(2, 6)
+    assert part.n_frames == 4 and np.array_equal(part.extrinsics, static_video.extrinsics[2:6])
+    paths = save_video(part, tmp_path, "sample", depth_mm=True)
+    with np.load(paths["gt"]) as raw:
+        assert raw["depth_mm"].dtype == np.uint16 and "depth" not in raw.files
+        assert raw["labels"].dtype == np.uint8
+    gt = load_gt(paths["gt"])
+    assert gt["depth"].dtype == np.float32
+    assert np.abs(gt["depth"] - part.depth).max() <= 0.0005 + 1e-6
+    assert ((gt["depth"] == 0) == (part.depth == 0)).all()
+
+
+def test_shipped_sample_clip_is_small_and_consistent() -> None:
+    """trajectories/README.md: `v2p synth --task place_orange --clip 1.0 2.5 -o trajectories`."""
+    from v2p_envs.demo import HumanDemo
+    from v2p_envs.paths import data_dir
+
+    folder = data_dir("trajectories") / "place_orange"
+    mp4, npz = folder / "sample_static.mp4", folder / "sample_static_gt.npz"
+    assert mp4.stat().st_size + npz.stat().st_size < 2_000_000
+    gt = load_gt(npz)
+    demo = HumanDemo.load(folder / "human_gt.npz")
+    n = gt["labels"].shape[0]
+    assert n == 75 and gt["labels"].shape[1:] == (240, 320)
+    first = 30
+    np.testing.assert_allclose(gt["extrinsics"], demo.camera_extrinsics[first:first + n])
+    np.testing.assert_allclose(gt["K"], demo.camera_K)

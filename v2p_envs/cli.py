@@ -161,13 +161,17 @@ def cmd_synth(args: argparse.Namespace) -> int:
                         "GT err (cm)": f"{100 * rep['max_pos_error_m']:.1f}",
                         "raw replay": "ok" if manifest["replay_raw_arti_mano"]["success"]
                         else "lost"})
-        if args.video or args.filmstrip:
+        if args.video or args.filmstrip or args.clip:
             from .synth.video import filmstrip, render_video, save_video
 
             frames = render_video(gt, camera=args.camera)
             row["render (s)"] = f"{frames.timings['render_s']:.1f}"
             if args.video:
                 save_video(frames, out / name, f"video_{args.camera}")
+            if args.clip:
+                first = round(args.clip[0] * gt.fps)
+                sample = frames.clip(first, first + round(args.clip[1] * gt.fps))
+                save_video(sample, out / name, f"sample_{args.camera}", depth_mm=True)
             if args.filmstrip:
                 save_png(filmstrip(frames, n=6), Path(args.filmstrip) / f"{name}.png")
         rows.append(row)
@@ -211,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="out/trajectories", help="output folder")
     p.add_argument("--no-check", action="store_true", help="skip geometry checks and replays")
     p.add_argument("--video", action="store_true", help="also render an mp4 + GT npz per task")
+    p.add_argument("--clip", type=float, nargs=2, metavar=("START_S", "DURATION_S"),
+                   help="also save a short sample_<camera> clip (depth as uint16 mm)")
     p.add_argument("--camera", default="static", choices=["static", "ego"])
     p.add_argument("--filmstrip", default=None, help="folder for a PNG filmstrip per task")
     p.set_defaults(func=cmd_synth)

@@ -9,12 +9,17 @@ environments.
 
 Friction follows the paper's simulation table mapped onto MuJoCo's rule (the larger coefficient
 of two touching geoms wins): hand geoms 2.0 (residual stage; 4.0 for the imitator stage), objects
-2.0, table 0.1, so hand-object contacts use 2.0 and object-table contacts 2.0.
+2.0, table 0.1, so hand-object contacts use 2.0 and object-table contacts 2.0. The rest of the
+physics is the scene's (:class:`~v2p_envs.sim.scene.SceneConfig`, shared with the environments):
+elliptic cones with impratio 10, a few no-slip iterations, and a floating-wrist PD tuned for the
+hand plus a 1 kg payload (the hand's own 4 Hz gains let a held object drag the wrist down by a
+centimetre and tilt it by tens of degrees).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from dataclasses import replace as _replace
 
 import mujoco
 import numpy as np
@@ -35,6 +40,7 @@ class ReplayConfig:
     velocity_feedforward: bool = True  # lead targets by (damping / kp) * reference velocity
     tolerance_pos_m: float = 0.02
     tolerance_rot_rad: float = float(np.deg2rad(30.0))
+    scene: SceneConfig = field(default_factory=SceneConfig)  # its timestep is set per replay
 
 
 @dataclass
@@ -131,7 +137,8 @@ def replay(robot: RobotDemo, config: ReplayConfig | None = None, hand: object | 
     hand = hand or load_hand(robot.hand, side=robot.side)
     task = get_task(robot.task)
     substeps = max(1, round(1.0 / (robot.fps * cfg.physics_dt_s)))
-    spec, info = build_scene(task, hand, SceneConfig(timestep_s=1.0 / (robot.fps * substeps)))
+    scene_cfg = _replace(cfg.scene, timestep_s=1.0 / (robot.fps * substeps))
+    spec, info = build_scene(task, hand, scene_cfg)
     model = spec.compile()
     _set_friction(model, info.hand_prefix or "", list(info.object_bodies), cfg)
     data = mujoco.MjData(model)

@@ -26,7 +26,17 @@ class SceneConfig:
     shadow_size: int = 1024  # shadows dominate CPU render time; 4096 is MuJoCo's default
     offscreen_size: tuple[int, int] = (640, 480)
     impratio: float = 10.0  # with an elliptic cone, keeps held objects from slipping
+    # MuJoCo's post-solve no-slip pass: removes the creep of held objects in soft contacts (the
+    # microphone's power grasp keeps it upright through its release only with it); 0 = off
+    noslip_iterations: int = 3
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    # Floating-wrist PD (the arm that carries the hand): critically damped at ``wrist_omega``
+    # rad/s for the hand's own mass and inertia plus a held payload of ``wrist_payload_kg`` at
+    # ``wrist_payload_radius_m`` from the wrist. The hand's default (4 Hz, no payload) sags by
+    # about 1 cm and 15 degrees under a 0.3 kg object held 8 cm out; None keeps the hand's gains.
+    wrist_omega_rad_s: float | None = 50.0
+    wrist_payload_kg: float = 1.0
+    wrist_payload_radius_m: float = 0.15
 
 
 @dataclass
@@ -46,6 +56,7 @@ def _base_spec(config: SceneConfig) -> mujoco.MjSpec:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = config.impratio
+    spec.option.noslip_iterations = config.noslip_iterations
     spec.visual.quality.shadowsize = config.shadow_size
     spec.visual.global_.offwidth = config.offscreen_size[0]
     spec.visual.global_.offheight = config.offscreen_size[1]
@@ -166,4 +177,43 @@ def build_scene(
             info.object_bodies[item.name] = item.name
     if hand is not None:
         info.hand_prefix = hand.attach(spec, prefix=hand_prefix)
+        if config.wrist_omega_rad_s is not None:
+            _set_wrist_gains(spec, hand, hand_prefix, config)
     return spec, info
+
+
+def wrist_gains(hand: object, config: SceneConfig) -> dict[str, list[float]]:
+    """Floating-wrist PD gains of ``hand`` in a scene of ``config``: per wrist joint (x, y, z
+    slides then x, y, z hinges) ``kp`` (N/m, N m/rad) and ``kv`` (N s/m, N m s/rad).
+
+    The hand's own gains are read as a critically damped PD (``kv = 2 sqrt(kp m)``), which gives
+    the mass / inertia ``m = kv^2 / (4 kp)`` each one moves; the payload (a point mass at the
+    payload radius, inertia ``m r^2`` about every hinge) is added and the PD re-tuned to
+    ``config.wrist_omega_rad_s``, critically damped. Works the same for every hand.
+    """
+    own = hand.wrist_gains()
+    omega = float(config.wrist_omega_rad_s)
+
+    def per_axis(value: object) -> list[float]:
+        return [float(v) for v in value] if isinstance(value, list | tuple) else [float(value)] * 3
+
+    kp_own = per_axis(own["kp_pos"]) + per_axis(own["kp_rot"])
+    kv_own = per_axis(own["kv_pos"]) + per_axis(own["kv_rot"])
+    payload = [config.wrist_payload_kg] * 3 + [
+        config.wrist_payload_kg * config.wrist_payload_radius_m**2] * 3
+    kp, kv = [], []
+    for k0, v0, extra in zip(kp_own, kv_own, payload, strict=True):
+        inertia = (v0 * v0 / (4.0 * k0) if k0 > 0 else 0.0) + extra
+        kp.append(inertia * omega**2)
+        kv.append(2.0 * inertia * omega)
+    return {"kp": kp, "kv": kv}
+
+
+def _set_wrist_gains(spec: mujoco.MjSpec, hand: object, prefix: str,
+                     config: SceneConfig) -> None:
+    gains = wrist_gains(hand, config)
+    for k, name in enumerate(hand.wrist_actuator_names):
+        act = spec.actuator(prefix + name)
+        kp, kv = gains["kp"][k], gains["kv"][k]
+        act.gainprm[0] = kp
+        act.biasprm[1], act.biasprm[2] = -kp, -kv

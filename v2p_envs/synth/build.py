@@ -78,6 +78,7 @@ def gt_geometry(demo: HumanDemo) -> dict[str, float]:
 
 
 SQUEEZE_M = 0.015  # fingertip targets this far inside the object while holding
+SQUEEZE_RAMP_S = 0.3  # the squeeze builds up (and eases off) over this time in each contact run
 
 
 def replay_check(human: HumanDemo, truth: HumanDemo, squeeze_m: float = SQUEEZE_M
@@ -143,13 +144,39 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def squeezed(demo: HumanDemo, depth_m: float) -> HumanDemo:
+def squeeze_profile(contact: np.ndarray, fps: float, ramp_s: float = SQUEEZE_RAMP_S
+                    ) -> np.ndarray:
+    """Per frame and finger (T, 5) fraction of the squeeze depth: 0 without contact, rising
+    (and at the end of each contact run falling) with a minimum-jerk ramp of ``ramp_s``."""
+    from .task_motion import min_jerk
+
+    contact = np.asarray(contact, bool)
+    n = max(int(round(ramp_s * fps)), 1)
+    out = np.zeros(contact.shape)
+    for i in range(contact.shape[1]):
+        on = np.flatnonzero(contact[:, i])
+        if len(on) == 0:
+            continue
+        runs = np.split(on, np.flatnonzero(np.diff(on) > 1) + 1)
+        for run in runs:
+            k = np.arange(len(run), dtype=float)
+            rise = min_jerk(np.clip((k + 1) / n, 0.0, 1.0))
+            fall = min_jerk(np.clip((len(run) - k) / n, 0.0, 1.0))
+            out[run, i] = np.minimum(rise, fall)
+    return out
+
+
+def squeezed(demo: HumanDemo, depth_m: float, ramp_s: float = SQUEEZE_RAMP_S) -> HumanDemo:
     """``demo`` with the fingertips of contact fingers pressed ``depth_m`` into the manipulated
-    object along its inward surface normal (numerical gradient of the signed distance).
+    object along its inward surface normal (numerical gradient of the signed distance), the
+    depth ramped in and out over ``ramp_s`` at the ends of each contact run
+    (:func:`squeeze_profile`).
 
     A PD-controlled hand stops where its fingers meet the surface and then presses with almost
     no force; targets slightly inside the object turn the position error into a grip force
-    (the paper's "squeeze phase"). Used for the physical feasibility check of GT demos.
+    (the paper's "squeeze phase"). Ramping it keeps the tips from kicking the object when the
+    grip closes or opens. Used for the physical feasibility check of GT demos and the squeezed
+    PD targets of the references.
     """
     from ..human import FINGERS, TIP_INDICES
     from ..objects import get_object
@@ -164,6 +191,8 @@ def squeezed(demo: HumanDemo, depth_m: float) -> HumanDemo:
     pos = demo.object_pose[:, k, :3]
     kp = np.array(demo.keypoints)
     eps = 1e-4
+    profile = squeeze_profile(demo.contact, demo.fps, ramp_s)
+    inward = np.zeros((demo.n_frames, len(FINGERS), 3))  # world frame, zero without contact
     for i in range(len(FINGERS)):
         frames = np.flatnonzero(demo.contact[:, i])
         if len(frames) == 0:
@@ -173,6 +202,9 @@ def squeezed(demo: HumanDemo, depth_m: float) -> HumanDemo:
         sd = obj.signed_distance
         grad = np.stack([(sd(local + eps * e) - sd(local - eps * e)) / (2 * eps)
                          for e in np.eye(3)], axis=-1)
-        inward = -grad / np.maximum(np.linalg.norm(grad, axis=-1, keepdims=True), 1e-9)
-        kp[frames, TIP_INDICES[i]] = tip + depth_m * np.einsum("tij,tj->ti", rot[frames], inward)
-    return demo.replace(keypoints=kp).with_history("squeeze", depth_m=depth_m)
+        n = -grad / np.maximum(np.linalg.norm(grad, axis=-1, keepdims=True), 1e-9)
+        inward[frames, i] = np.einsum("tij,tj->ti", rot[frames], n)
+    for i in range(len(FINGERS)):
+        depth = depth_m * profile[:, i, None]
+        kp[:, TIP_INDICES[i]] += depth * inward[:, i]
+    return demo.replace(keypoints=kp).with_history("squeeze", depth_m=depth_m, ramp_s=ramp_s)

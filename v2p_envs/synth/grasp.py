@@ -388,3 +388,63 @@ def pregrasp(grasp: Grasp, opening: float = 0.7, backoff_m: float = 0.04,
                            grasp.contact_fingers, grasp.approach_dir, grasp.world_from_object,
                            None)  # fmt: skip
     raise RuntimeError(f"no collision-free pregrasp within {max_backoff_m} m of the grasp")
+
+
+CLOSURE_MARGIN_M = 0.005  # clearance kept by a closing hand at the start of closure
+
+
+def closure_path(grasp: Grasp, wrist_rel: np.ndarray, hinges: np.ndarray, closed: np.ndarray,
+                 before: np.ndarray, after: np.ndarray, margin_m: float = CLOSURE_MARGIN_M,
+                 n_iters: int = 150) -> np.ndarray:
+    """Collision-free hinge angles (N, 22) for a hand moving through ``wrist_rel`` (N, 4, 4,
+    object frame) while its fingers close (or open) along the nominal ``hinges`` (N, 22).
+
+    ``closed`` (N,) in [0, 1] is each frame's closure progress: the clearance demanded of every
+    capsule (object and table) shrinks from ``margin_m`` when open to the grasp's own squeeze
+    (``-1 mm``) when closed, so the fingers reach the surface together near the end, not during
+    the reach. Projected Adam over all frames at once on penetration + distance to the nominal
+    path + second differences of the sequence ``before, q_1..q_N, after`` (the fixed neighbour
+    poses), so the repaired path stays smooth and joins the frames around it. Penetration, not
+    the nominal path, is what a straight hinge interpolation gets wrong: a closing finger sweeps
+    through a handle it is wrapping (up to 15 mm for the microphone's power grasp).
+    """
+    import torch
+
+    obj = get_object(grasp.object_name)
+    geo = HandGeometry(hand_shape=grasp.hand_shape)
+    sdf = ObjectSDF(obj)
+    table = None
+    if grasp.world_from_object is not None:
+        tf = np.asarray(grasp.world_from_object, float)
+        table = torch.as_tensor(np.r_[tf[2, :3], tf[2, 3]])
+    rot = torch.as_tensor(np.asarray(wrist_rel)[:, :3, :3])
+    pos = torch.as_tensor(np.asarray(wrist_rel)[:, :3, 3])
+    nominal = torch.as_tensor(np.asarray(hinges, float))
+    c = torch.as_tensor(np.asarray(closed, float))
+    margin = 1000.0 * margin_m * (1.0 - c) - 1.0 * c  # mm
+    ends = [torch.as_tensor(np.asarray(x, float))[None] for x in (before, after)]
+    lo, hi = (torch.as_tensor(HINGE_LIMITS[:, i]) for i in (0, 1))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        q = nominal.clone().requires_grad_(True)
+        opt = torch.optim.Adam([q], lr=0.03)
+        for _ in range(n_iters):
+            opt.zero_grad()
+            posed = geo.pose(hinges_to_pose(q), rot, pos)
+            pts, radii = geo.sample_points(posed)
+            clear = 1000.0 * (sdf(pts) - radii)
+            energy = _W["pen"] * ((clear - margin[:, None]).clamp(max=0.0) ** 2).sum()
+            if table is not None:
+                z = 1000.0 * (pts @ table[:3] + table[3] - radii) - 1.0
+                energy = energy + _W["table"] * (z.clamp(max=0.0) ** 2).sum()
+            seq = torch.cat([ends[0], q, ends[1]])
+            smooth = ((seq[2:] - 2.0 * seq[1:-1] + seq[:-2]) ** 2).sum()
+            energy = energy + _W["prior"] * ((q - nominal) ** 2).sum() + 400.0 * smooth
+            energy.backward()
+            opt.step()
+            with torch.no_grad():
+                q.copy_(torch.minimum(torch.maximum(q, lo), hi))
+    finally:
+        torch.set_num_threads(threads)
+    return q.detach().numpy()

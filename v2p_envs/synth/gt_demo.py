@@ -3,9 +3,13 @@ task's scripted object path.
 
 Timeline (phases from :mod:`v2p_envs.synth.task_motion`): during *approach* the wrist moves from
 a far pre-grasp (opened hand, backed off along the approach direction) to the pre-grasp; during
-*grasp* it closes onto the grasp (wrist and fingers interpolated with a minimum-jerk profile);
-during *lift*, *task* and *place* the hand holds the grasp rigidly in the object frame; during
-*retreat* it opens back to the pre-grasp and leaves. World frame, metres, wxyz.
+*grasp* it first closes onto the grasp in ``GRASP_S`` (the wrist arrives in the first
+``WRIST_LEAD`` of it, the fingers close over all of it on a path kept clear of the object by
+:func:`~v2p_envs.synth.grasp.closure_path`, touching only at the end) and then holds still with
+contact on for ``SQUEEZE_S`` (the squeeze phase: the replay's grip force builds up there, before
+the lift); during *lift*, *task* and *place* the hand holds the grasp rigidly in the object frame;
+during *retreat* it plays the closure backwards in half the retreat and leaves. World frame,
+metres, wxyz.
 """
 
 from __future__ import annotations
@@ -18,7 +22,9 @@ from scipy.spatial.transform import Rotation, Slerp
 from ..demo import HumanDemo
 from ..human import FINGERS, HumanHand
 from ..tasks import get_task
-from .task_motion import min_jerk, object_path
+from .task_motion import GRASP_S, min_jerk, object_path
+
+WRIST_LEAD = 0.7  # fraction of the closure (opening) in which the wrist reaches (leaves)
 
 
 @dataclass(frozen=True)
@@ -54,7 +60,8 @@ def _phase_weights(phase: tuple[str, ...], name: str) -> tuple[np.ndarray, np.nd
 def build_gt_demo(task: str, rng: np.random.Generator, grasp: object | None = None,
                   config: SynthConfig | None = None) -> HumanDemo:
     """The GT HumanDemo of ``task``: grasp synthesis (seeded by ``rng``) + scripted motion."""
-    from .grasp import pregrasp, synthesize_task_grasp
+    from .grasp import closure_path, pregrasp, synthesize_task_grasp
+    from .hand_geometry import hinges_to_pose
 
     cfg = config or SynthConfig()
     spec = get_task(task)
@@ -74,18 +81,33 @@ def build_gt_demo(task: str, rng: np.random.Generator, grasp: object | None = No
     theta = np.tile(theta_g, (n, 1, 1))
     idx, s = _phase_weights(path.phase, "approach")
     rel[idx], theta[idx] = _blend(far_rel, p_rel, s), theta_p
-    idx, s = _phase_weights(path.phase, "grasp")
-    rel[idx] = _blend(p_rel, g_rel, s)
-    theta[idx] = (1 - s)[:, None, None] * theta_p + s[:, None, None] * theta_g
-    idx, s = _phase_weights(path.phase, "retreat")
-    half = s < 0.5
-    rel[idx[half]] = _blend(g_rel, p_rel, 2 * s[half])
-    theta[idx[half]] = theta_g + (2 * s[half])[:, None, None] * (theta_p - theta_g)
-    rel[idx[~half]] = _blend(p_rel, far_rel, 2 * s[~half] - 1)
-    theta[idx[~half]] = theta_p
+    q_pre, q_grasp = np.asarray(pre.hinges), np.asarray(grasp.hinges)
 
-    moving = np.flatnonzero(np.isin(np.array(path.phase), ("approach", "grasp", "retreat")))
-    _clear(spec, grasp, path.pose, rel, theta, back, moving)
+    # grasp: the wrist reaches the grasp pose first, the fingers close over the whole closure
+    # on a collision-free path, then the hand holds still while the squeeze builds up
+    idx = np.flatnonzero(np.array(path.phase) == "grasp")
+    progress = np.clip((path.times_s[idx] - path.times_s[idx[0] - 1]) / GRASP_S, 0.0, 1.0)
+    s_wrist = min_jerk(np.clip(progress / WRIST_LEAD, 0.0, 1.0))
+    s_fingers = min_jerk(progress)
+    rel[idx] = _blend(p_rel, g_rel, s_wrist)
+    moving = progress < 1.0
+    q = closure_path(grasp, rel[idx[moving]], q_pre + s_fingers[moving, None] * (q_grasp - q_pre),
+                     s_fingers[moving], before=q_pre, after=q_grasp)
+    theta[idx[moving]] = hinges_to_pose(q)
+    closed_from = int(idx[~moving][0])
+
+    # retreat: the closure played backwards (fingers open, the wrist backs off), then it leaves
+    idx = np.flatnonzero(np.array(path.phase) == "retreat")
+    tau = (np.arange(len(idx)) + 1) / len(idx)
+    first = tau <= 0.5
+    progress = 1.0 - 2.0 * tau[first]
+    s_fingers = min_jerk(progress)
+    rel[idx[first]] = _blend(p_rel, g_rel, min_jerk(np.clip(progress / WRIST_LEAD, 0.0, 1.0)))
+    q = closure_path(grasp, rel[idx[first]], q_pre + s_fingers[:, None] * (q_grasp - q_pre),
+                     s_fingers, before=q_grasp, after=q_pre)
+    theta[idx[first]] = hinges_to_pose(q)
+    rel[idx[~first]] = _blend(p_rel, far_rel, min_jerk(2.0 * tau[~first] - 1.0))
+    theta[idx[~first]] = theta_p
 
     world_obj = np.tile(np.eye(4), (n, 1, 1))
     world_obj[:, :3, :3] = Rotation.from_quat(path.pose[:, [4, 5, 6, 3]]).as_matrix()
@@ -94,6 +116,7 @@ def build_gt_demo(task: str, rng: np.random.Generator, grasp: object | None = No
     keypoints = HumanHand(use_env=False).forward(theta, wrist_rot=wrist[:, :3, :3],
                                                  wrist_pos=wrist[:, :3, 3])
     holding = np.isin(np.array(path.phase), ("lift", "task", "place"))
+    holding[closed_from:] |= np.array(path.phase[closed_from:]) == "grasp"  # the squeeze hold
     contact = np.zeros((n, 5), dtype=bool)
     for finger in grasp.contact_fingers:
         contact[holding, FINGERS.index(finger)] = True
@@ -119,26 +142,6 @@ def build_gt_demo(task: str, rng: np.random.Generator, grasp: object | None = No
                   "config": {"fps": cfg.fps, "far_distance_m": cfg.far_distance_m,
                              "camera": cfg.camera}},),
     )
-
-
-def _clear(spec, grasp, obj_pose: np.ndarray, rel: np.ndarray, theta: np.ndarray,
-           back: np.ndarray, frames: np.ndarray, limit_mm: float = 1.5,
-           step_m: float = 0.002, max_m: float = 0.10) -> None:
-    """Back the wrist off along the approach direction, in place, in frames where the
-    interpolated closing/opening hand would penetrate the object by more than ``limit_mm``."""
-    from .hand_geometry import HandGeometry, evaluate_pose
-
-    geo = HandGeometry(hand_shape=np.asarray(grasp.hand_shape))
-    for t in frames:
-        tf = np.eye(4)
-        tf[:3, :3] = Rotation.from_quat(obj_pose[t, [4, 5, 6, 3]]).as_matrix()
-        tf[:3, 3] = obj_pose[t, :3]
-        for _ in range(int(max_m / step_m)):
-            m = evaluate_pose(spec.manipulated.object_name, geo, theta[t], rel[t, :3, :3],
-                              rel[t, :3, 3], tf)
-            if m["penetration_mm"] <= limit_mm:
-                break
-            rel[t, :3, 3] += step_m * back
 
 
 def _camera(cfg: SynthConfig, n: int, rng: np.random.Generator):

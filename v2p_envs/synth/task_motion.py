@@ -106,7 +106,7 @@ def _hammer(task: TaskSpec) -> list[Segment]:
     for _ in range(3):
         swings += [("task", 0.4, raised), ("task", 0.25, struck)]
     return [("lift", 0.7, shifted(init, (0, 0, 0.10))), ("task", 0.8, over), *swings,
-            ("task", 0.5, over), ("place", 0.8, shifted(init, (0, 0, 0.03))),
+            ("task", 0.5, over), ("place", 0.7, shifted(init, (0, 0, 0.03))),
             ("place", 0.5, init)]
 
 
@@ -141,7 +141,9 @@ SCRIPTS: dict[str, Callable[[TaskSpec], list[Segment]]] = {
     "use_toothbrush": _use_toothbrush,
     "hold_microphone": _hold_microphone,
 }
-APPROACH_S, GRASP_S, RETREAT_S = 1.0, 0.7, 1.0
+APPROACH_S, RETREAT_S = 0.8, 0.8
+GRASP_S = 0.8  # closure: the wrist reaches the grasp pose and the fingers close on the object
+SQUEEZE_S = 0.4  # then the hand holds still (contact on) while the squeeze builds up
 
 
 def _initial(task: TaskSpec) -> Pose:
@@ -162,7 +164,7 @@ def segments(task: TaskSpec | str) -> list[Segment]:
     init = _initial(spec)
     body = SCRIPTS[spec.name](spec)
     final = body[-1][2]
-    return [("approach", APPROACH_S, init), ("grasp", GRASP_S, init), *body,
+    return [("approach", APPROACH_S, init), ("grasp", GRASP_S + SQUEEZE_S, init), *body,
             ("retreat", RETREAT_S, final)]
 
 

@@ -85,6 +85,14 @@ class VideoFrames:
         """(width, height), pixels."""
         return int(self.rgb.shape[2]), int(self.rgb.shape[1])
 
+    def clip(self, start: int, stop: int) -> VideoFrames:
+        """Frames ``start:stop`` (e.g. a short sample to ship)."""
+        from dataclasses import replace
+
+        sl = slice(start, stop)
+        return replace(self, rgb=self.rgb[sl], depth=self.depth[sl], labels=self.labels[sl],
+                       extrinsics=self.extrinsics[sl])
+
     def label_id(self, name: str) -> int:
         """The label id of ``name`` ("hand", an object name, ...)."""
         for key, value in self.label_names.items():
@@ -302,9 +310,13 @@ def _default_gaze(demo: HumanDemo) -> np.ndarray:
 # --------------------------------------------------------------------------- output
 
 
-def save_video(frames: VideoFrames, out_dir: str | os.PathLike, stem: str) -> dict[str, Path]:
+def save_video(frames: VideoFrames, out_dir: str | os.PathLike, stem: str,
+               depth_mm: bool = False) -> dict[str, Path]:
     """Write ``<stem>.mp4`` (H.264, yuv420p) and ``<stem>_gt.npz`` (compressed: depth, labels,
     label ids/names, K, extrinsics, fps) into ``out_dir``, each atomically (temp file + rename).
+    With ``depth_mm`` the depth is stored as uint16 millimetres (``depth_mm``, 0 = nothing; a
+    quarter of the float32 size, 0.5 mm rounding), as in the shipped sample clip;
+    :func:`load_gt` returns metres either way.
 
     Odd image sizes are padded by one edge pixel for yuv420p. Raises ImportError naming the
     ``video`` extra when imageio/imageio-ffmpeg are missing. Returns ``{"mp4": .., "gt": ..}``.
@@ -337,7 +349,12 @@ def save_video(frames: VideoFrames, out_dir: str | os.PathLike, stem: str) -> di
     def write_npz(tmp: str) -> None:
         ids = sorted(frames.label_names)
         names = np.array([frames.label_names[i] for i in ids], dtype=np.str_)
-        np.savez_compressed(tmp, schema=np.array(GT_SCHEMA), depth=frames.depth,
+        if depth_mm:
+            mm = np.clip(np.round(1000.0 * frames.depth), 0, np.iinfo(np.uint16).max)
+            depth = {"depth_mm": mm.astype(np.uint16)}
+        else:
+            depth = {"depth": frames.depth}
+        np.savez_compressed(tmp, schema=np.array(GT_SCHEMA), **depth,
                             labels=frames.labels, label_ids=np.array(ids, np.uint8),
                             label_names=names, K=frames.K, extrinsics=frames.extrinsics,
                             fps=np.array(frames.fps), camera=np.array(frames.camera))  # fmt: skip
@@ -349,9 +366,12 @@ def save_video(frames: VideoFrames, out_dir: str | os.PathLike, stem: str) -> di
 
 def _atomic(path: Path, write: Callable[[str], None]) -> None:
     """``write(tmp)`` a temporary file beside ``path`` (same suffix), then rename it over."""
+    from v2p_envs.demo import _FILE_MODE
+
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
+        os.chmod(tmp, _FILE_MODE)  # mkstemp's 0600 would make shipped files private
         write(tmp)
         os.replace(tmp, path)
     except BaseException:
@@ -360,11 +380,14 @@ def _atomic(path: Path, write: Callable[[str], None]) -> None:
 
 
 def load_gt(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a ``<stem>_gt.npz``: arrays by name plus ``label_names`` as {id: name}."""
+    """Read a ``<stem>_gt.npz``: arrays by name plus ``label_names`` as {id: name}; ``depth`` is
+    float32 metres (converted from ``depth_mm`` when the file stores millimetres)."""
     with np.load(path, allow_pickle=False) as data:
         raw = {key: data[key] for key in data.files}
     if str(raw.get("schema")) != GT_SCHEMA:
         raise ValueError(f"{path}: schema {raw.get('schema')!r}, expected {GT_SCHEMA!r}")
+    if "depth_mm" in raw:
+        raw["depth"] = raw["depth_mm"].astype(np.float32) / np.float32(1000.0)
     ids, names = raw.pop("label_ids"), raw.pop("label_names")
     raw["label_names"] = {int(i): str(n) for i, n in zip(ids, names, strict=True)}
     return raw
