@@ -1,0 +1,311 @@
+"""C2 force-closure repair of one frame: move wrist and fingers so the grasp resists any push.
+
+Objective (the paper's appendix, "Physical Constraint"), over the frame's wrist pose and joints x:
+
+    J(x) = w_ge E_ge + w_dist sum_i (dist_i - d)^2 + w_ref ||x - x_ref||^2_W
+
+* contacts i: the hand's collision geoms within ``contact_radius_m`` of the object at the
+  reference pose. ``dist_i`` is the python-fcl (GJK) distance between the geom and the object's
+  primitives, negative (fcl's penetration depth) when they intersect; the contact point p_i is the
+  nearest point on the hand geom, the normal n_i the object's inward surface normal there.
+* E_ge (grasp energy, task wrench space): 64 external wrenches w_j = (f_j, tau_j), f_j a unit
+  force (seeded directions on the sphere), tau_j a torque up to 1 N x half the object's
+  half-diagonal (uniform in that ball), about the object's centre of mass. For each, the contact
+  forces f_i in friction cones (mu = 0.15, ``cone_edges`` edges) with normal force >= 0.1 that
+  best cancel w_j come from non-negative least squares (scipy ``nnls``: the QP over cone
+  coefficients >= 0 once the lower bound is substituted); E_ge = sum_j ||G f_j + w_j||^2. The
+  forces are re-solved every ``qp_interval`` iterations and held in between.
+* w_ref keeps the frame close to its reference (ours: the paper asks for kinematic faithfulness
+  without giving the term); W scales translation to metres-equivalent of the other variables.
+
+Optimiser: scipy's L-BFGS-B (the paper's "L-BFGS refinement steps": at most 500 iterations,
+line searches of at most 50 steps, tolerance 1e-7) on the variables scaled by the paper's
+per-group learning-rate scales (wrist translation 0.01 m, rotation 0.1 rad, joints 0.1 rad), joint
+limits as bounds, couplings enforced. The force QP is re-solved every 5 iterations and held in
+between; the gradient is scipy's finite difference (the contact points slide on the hand geoms
+and the normals turn with them, so an analytic gradient would need the surfaces' second-order
+geometry; an evaluation costs ~0.5 ms with the forces held). With the paper's weights in SI units
+the distance term (1000 x m^2: 1 cm costs 0.1) is two orders below the grasp energy (100 x up to
+64), so on its own it lets fingers sink into the object to find better normals: penetration
+deeper than ``max_penetration_m`` (2 mm, below the reference's own depth) is penalised hard.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.optimize import nnls
+
+
+@dataclass(frozen=True)
+class ForceClosureConfig:
+    mu: float = 0.15
+    w_ge: float = 100.0
+    w_dist: float = 1000.0
+    d: float = 0.0
+    k_lower: float = 0.1
+    n_wrenches: int = 64
+    qp_interval: int = 5
+    max_iter: int = 500
+    inner_iter: int = 50
+    lr_decay: float = 0.95
+    lr_trans: float = 0.01
+    lr_rot: float = 0.1
+    lr_joint: float = 0.1
+    tol: float = 1e-7
+    w_ref: float = 1.0
+    ref_trans_scale_m: float = 0.01  # 1 cm of wrist shift costs like 1 rad of joint change
+    contact_radius_m: float = 0.015
+    max_penetration_m: float = 0.002  # penetration beyond this is penalised hard (docstring)
+    closure_tol: float = 1e-3  # stop once w_ge * E_ge is below this (the grasp resists all w_j)
+    # external torques: |tau_j| up to this fraction of the object's half-diagonal x 1 N (a push
+    # anywhere on the object, e.g. a hammer head's weight, not only at its centre of mass)
+    torque_arm_fraction: float = 0.5
+    cone_edges: int = 8
+    seed: int = 0
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross for (..., 3) arrays without its axis bookkeeping (10x faster on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _fcl_shape(model: mujoco.MjModel, g: int):
+    import fcl
+
+    t, s = model.geom_type[g], model.geom_size[g]
+    if t == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return fcl.Sphere(s[0])
+    if t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return fcl.Capsule(s[0], 2.0 * s[1])
+    if t == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return fcl.Cylinder(s[0], 2.0 * s[1])
+    if t == mujoco.mjtGeom.mjGEOM_BOX:
+        return fcl.Box(*(2.0 * s))
+    if t == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        return fcl.Ellipsoid(*s)
+    return None  # meshes/planes: not used as hand contact links here
+
+
+class GraspModel:
+    """The hand alone (floating wrist + joints) with FCL shapes for its collision geoms, and the
+    task object with FCL primitives, at a fixed object pose."""
+
+    def __init__(self, hand: object, object_def: object, object_pose: np.ndarray,
+                 cfg: ForceClosureConfig) -> None:
+        import fcl
+
+        self.hand, self.obj, self.cfg = hand, object_def, cfg
+        self.model = hand.compile()
+        self.data = mujoco.MjData(self.model)
+        names = (*hand.wrist_joint_names, *hand.joint_names)
+        self.qadr = np.array([self.model.jnt_qposadr[self.model.joint(n).id] for n in names])
+        self.dadr = np.array([self.model.jnt_dofadr[self.model.joint(n).id] for n in names])
+        self.geoms, self.shapes = [], []
+        for g in range(self.model.ngeom):
+            if self.model.geom_contype[g] == 0 and self.model.geom_conaffinity[g] == 0:
+                continue
+            shape = _fcl_shape(self.model, g)
+            if shape is not None:
+                self.geoms.append(g)
+                self.shapes.append(fcl.CollisionObject(shape, fcl.Transform()))
+        from ..rotations import quat_to_matrix
+
+        self.obj_rot = np.asarray(quat_to_matrix(object_pose[3:]))
+        self.obj_pos = np.asarray(object_pose[:3], float)
+        self.obj_prims = object_def.fcl_objects((self.obj_pos, object_pose[3:]))
+        self.com = self.obj_pos + self.obj_rot @ np.asarray(object_def.center_of_mass())
+        rng = np.random.default_rng(cfg.seed)
+        f = rng.normal(size=(cfg.n_wrenches, 3))
+        tau = rng.normal(size=(cfg.n_wrenches, 3))
+        tau *= (rng.uniform(size=(cfg.n_wrenches, 1)) ** (1 / 3)) / np.linalg.norm(
+            tau, axis=1, keepdims=True)  # uniform in the unit ball
+        lo, hi = object_def.bounding_box()
+        arm = cfg.torque_arm_fraction * 0.5 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
+        self.wrenches = np.concatenate([f / np.linalg.norm(f, axis=1, keepdims=True),
+                                        arm * tau], axis=1)
+        k = np.arange(cfg.cone_edges) * 2 * np.pi / cfg.cone_edges
+        self._cone = np.stack([np.cos(k), np.sin(k)], axis=1)  # tangent-plane directions
+        eye = np.eye(3)
+        self._h = 1e-3  # metres: above float noise, below any primitive's curvature radius
+        self._stencil = np.concatenate([[np.zeros(3)], self._h * eye, -self._h * eye,
+                                        self._h * (eye[:, None] + eye[None]).reshape(-1, 3)])
+        self._creq = fcl.CollisionRequest(enable_contact=True, num_max_contacts=1)
+        self._dreq = fcl.DistanceRequest(enable_nearest_points=True)
+
+    # ------------------------------------------------------------------ geometry
+    def set_qpos(self, x: np.ndarray) -> None:
+        self.data.qpos[self.qadr] = x
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+
+    def _distance(self, k: int) -> tuple[float, np.ndarray]:
+        """Signed distance of hand geom k to the object and the point on the hand geom."""
+        import fcl
+
+        g = self.geoms[k]
+        obj = self.shapes[k]
+        obj.setTransform(fcl.Transform(self.data.geom_xmat[g].reshape(3, 3),
+                                       self.data.geom_xpos[g]))
+        best, point = np.inf, self.data.geom_xpos[g].copy()
+        for prim in self.obj_prims:
+            res = fcl.CollisionResult()
+            if fcl.collide(obj, prim, self._creq, res) and res.contacts:
+                c = res.contacts[0]
+                if -c.penetration_depth < best:
+                    best, point = -float(c.penetration_depth), np.asarray(c.pos, float)
+                continue
+            dres = fcl.DistanceResult()
+            dist = fcl.distance(obj, prim, self._dreq, dres)
+            if dist < best:
+                best, point = float(dist), np.asarray(dres.nearest_points[0], float)
+        return best, point
+
+    def normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Outward unit normals (C, 3) of the object at world points and their derivatives
+        dn/dp (C, 3, 3), from central differences of the analytic signed distance."""
+        local = (points - self.obj_pos) @ self.obj_rot  # world -> object frame
+        h, eye = self._h, np.eye(3)
+        sd = self.obj.signed_distance((local[:, None] + self._stencil[None]).reshape(-1, 3))
+        sd = sd.reshape(len(points), -1)
+        s0, sp, sm = sd[:, 0], sd[:, 1:4], sd[:, 4:7]
+        spp = sd[:, 7:].reshape(-1, 3, 3)  # s(x + h e_a + h e_b)
+        grad = (sp - sm) / (2 * h)
+        hess = (spp - sp[:, :, None] - sp[:, None, :] + s0[:, None, None]) / (h * h)
+        norm = np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-9)
+        n_local = grad / norm
+        proj = eye[None] - n_local[:, :, None] * n_local[:, None, :]
+        dn_local = proj @ hess / norm[:, :, None]
+        n = n_local @ self.obj_rot.T
+        dn = self.obj_rot[None] @ dn_local @ self.obj_rot.T[None]
+        return n, dn
+
+    def contacts(self, x: np.ndarray, links: list[int]) -> tuple[np.ndarray, np.ndarray,
+                                                                  np.ndarray]:
+        """(dist (C,), points (C, 3), outward normals (C, 3)) for the contact links at x."""
+        self.set_qpos(x)
+        out = [self._distance(k) for k in links]
+        dist = np.array([o[0] for o in out])
+        pts = np.array([o[1] for o in out])
+        self.last_dn = None
+        normals, self.last_dn = self.normals(pts)
+        return dist, pts, normals
+
+    def point_jacobian(self, k: int, point: np.ndarray) -> np.ndarray:
+        """(3, n_x) Jacobian of a point fixed to hand geom k's body w.r.t. the variables x."""
+        jacp = np.zeros((3, self.model.nv))
+        mujoco.mj_jac(self.model, self.data, jacp, None, point,
+                      int(self.model.geom_bodyid[self.geoms[k]]))
+        return jacp[:, self.dadr]
+
+    # ------------------------------------------------------------------ grasp energy
+    def grasp_map(self, pts: np.ndarray, normals_out: np.ndarray) -> np.ndarray:
+        """(6, C * edges) wrench of unit edge forces: friction-cone edges n + mu t at p_i."""
+        n = -normals_out  # the finger pushes into the object
+        helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        t1 = _cross(n, np.broadcast_to(helper, n.shape))
+        t1 /= np.sqrt((t1 * t1).sum(1, keepdims=True))
+        t2 = _cross(n, t1)
+        c, s = self._cone[:, 0], self._cone[:, 1]
+        edges = n[:, None] + self.cfg.mu * (c[None, :, None] * t1[:, None]
+                                            + s[None, :, None] * t2[:, None])  # (C, E, 3)
+        torque = _cross(np.broadcast_to((pts - self.com)[:, None], edges.shape), edges)
+        return np.concatenate([edges, torque], axis=2).reshape(-1, 6).T
+
+    def solve_forces(self, grasp: np.ndarray) -> np.ndarray:
+        """(n_wrenches, C * edges) cone coefficients: each edge >= k_lower / edges, so every
+        contact pushes with a normal force >= k_lower; NNLS on the remainder."""
+        lam0 = np.full(grasp.shape[1], self.cfg.k_lower / self.cfg.cone_edges)
+        base = grasp @ lam0
+        out = np.empty((len(self.wrenches), grasp.shape[1]))
+        for j, w in enumerate(self.wrenches):
+            mu, _ = nnls(grasp, -(base + w), maxiter=20 * grasp.shape[1])
+            out[j] = lam0 + mu
+        return out
+
+    def energy(self, grasp: np.ndarray, lam: np.ndarray) -> float:
+        r = lam @ grasp.T + self.wrenches
+        return float((r * r).sum())
+
+
+@dataclass
+class RepairResult:
+    x: np.ndarray
+    objective_before: float
+    objective_after: float
+    energy_before: float
+    energy_after: float
+    dist_before: np.ndarray
+    dist_after: np.ndarray
+    iterations: int
+
+
+def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = None
+                 ) -> RepairResult:
+    """Minimise J near the reference frame x_ref (wrist 6 + joints); see the module docstring.
+    ``x_init`` warm-starts (e.g. from the previous repaired frame)."""
+    from scipy.optimize import minimize
+
+    cfg = gm.cfg
+    dist, _, _ = gm.contacts(x_ref, list(range(len(gm.geoms))))
+    links = [k for k in range(len(gm.geoms)) if dist[k] <= cfg.contact_radius_m]
+    if len(links) < 2:
+        empty = np.zeros(len(links))
+        return RepairResult(x_ref.copy(), 0.0, 0.0, 0.0, 0.0, empty, empty, 0)
+    # optimise u = (x - x_ref) / scale: the paper's per-group step scales make every variable
+    # O(1) for L-BFGS (1 unit = 1 cm of wrist shift, 0.1 rad of rotation or joint angle)
+    scale = np.concatenate([np.full(3, cfg.lr_trans), np.full(3, cfg.lr_rot),
+                            np.full(len(x_ref) - 6, cfg.lr_joint)])
+    lo = np.concatenate([np.full(6, -np.inf), gm.hand.joint_limits[:, 0]])
+    hi = np.concatenate([np.full(6, np.inf), gm.hand.joint_limits[:, 1]])
+    bounds = list(zip((lo - x_ref) / scale, (hi - x_ref) / scale, strict=True))
+    weight = np.concatenate([np.full(3, 1.0 / cfg.ref_trans_scale_m**2), np.ones(len(x_ref) - 3)])
+    floor = np.minimum(dist[links], 0.0) - cfg.max_penetration_m
+
+    def terms(x: np.ndarray, lam: np.ndarray | None):
+        d, p, n = gm.contacts(x, links)
+        grasp = gm.grasp_map(p, n)
+        lam = gm.solve_forces(grasp) if lam is None else lam
+        e = gm.energy(grasp, lam)
+        dx = x - x_ref
+        pen = np.minimum(d - floor, 0.0)
+        j = (cfg.w_ge * e + cfg.w_dist * float(((d - cfg.d) ** 2).sum())
+             + cfg.w_ref * float((weight * dx * dx).sum()) + _W_PEN * float((pen * pen).sum()))
+        return j, e, d, grasp, lam
+
+    x = x_ref.copy() if x_init is None else np.asarray(x_init, float).copy()
+    j0, e0, d0, _, _ = terms(x_ref, None)
+    iterations, j_prev = 0, np.inf
+    while iterations < cfg.max_iter:
+        _, e_now, _, _, lam = terms(x, None)  # the force QP, re-solved every qp_interval steps
+        if iterations and cfg.w_ge * e_now < cfg.closure_tol:
+            break  # force closure reached: the rest would only trade mm of distance
+
+        def fun(u: np.ndarray, lam=lam) -> float:
+            return terms(_couple(gm.hand, x_ref + u * scale), lam)[0]
+
+        res = minimize(fun, (x - x_ref) / scale, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": cfg.qp_interval, "maxls": cfg.inner_iter,
+                                "ftol": cfg.tol, "gtol": 1e-9})
+        x = _couple(gm.hand, x_ref + res.x * scale)
+        iterations += max(1, int(res.nit))
+        if abs(j_prev - res.fun) < cfg.tol or res.nit == 0:
+            break
+        j_prev = res.fun
+    j1, e1, d1, _, _ = terms(x, None)
+    if j1 > j0:  # never return a frame worse than the reference by the objective
+        x, j1, e1, d1 = x_ref.copy(), j0, e0, d0
+    return RepairResult(x, j0, j1, e0, e1, d0, d1, iterations)
+
+
+_W_PEN = 1e9  # J per m^2 beyond the penetration floor: 1 mm over costs 1000 (w_ge * E is <= ~6400)
+
+
+def _couple(hand: object, x: np.ndarray) -> np.ndarray:
+    out = x.copy()
+    out[6:] = hand.enforce_couplings(x[6:])
+    return out

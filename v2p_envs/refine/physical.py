@@ -1,0 +1,184 @@
+"""C2 physical refinement of a RobotDemo: validate every contact frame, repair the unstable ones.
+
+1. :func:`~.stability.validate` the contact frames (hold the frame's PD targets under gravity).
+2. Unstable frames come in runs (a grasp that cannot hold fails for its whole hold). In each run,
+   keyframes (every ``keyframe_stride``-th frame and the last) are repaired by force-closure
+   optimisation (:func:`~.force_closure.repair_frame`), each warm-started from the previous
+   keyframe's correction. The correction of a frame is expressed relative to the object (wrist
+   pose change in the object frame, joint-angle change), interpolated between keyframes and
+   ramped in/out over ``blend_frames`` frames around the run, so the repaired trajectory stays
+   smooth and still follows the object.
+3. The PD targets keep their squeeze offset: new target = new qpos + (old target - old qpos).
+4. The frames are validated again; both reports go into ``quality["physical"]``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..demo import RobotDemo
+from ..sim.floating_base import wrist_pose_from_qpos, wrist_qpos_from_pose
+from .force_closure import ForceClosureConfig, GraspModel, repair_frame
+from .stability import StabilityConfig, _core, validate
+
+
+@dataclass(frozen=True)
+class PhysicalConfig:
+    stability: StabilityConfig = field(default_factory=StabilityConfig)
+    force_closure: ForceClosureConfig = field(default_factory=ForceClosureConfig)
+    keyframe_stride: int = 6
+    blend_frames: int = 3
+
+
+def _runs(frames: np.ndarray) -> list[np.ndarray]:
+    if len(frames) == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(frames) > 1) + 1
+    return np.split(frames, cuts)
+
+
+def _pose(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(np.asarray(quat)[[1, 2, 3, 0]]).as_matrix()
+    m[:3, 3] = pos
+    return m
+
+
+def _wrist_matrix(q6: np.ndarray) -> np.ndarray:
+    pos, quat = wrist_pose_from_qpos(q6)
+    return _pose(pos, quat)
+
+
+def _object_delta(obj: np.ndarray, wrist_ref: np.ndarray, wrist_new: np.ndarray) -> np.ndarray:
+    """(6,) rotvec + translation of D with W_new = O D O^-1 W_ref (object frame change)."""
+    d = np.linalg.inv(obj) @ wrist_new @ np.linalg.inv(wrist_ref) @ obj
+    return np.concatenate([Rotation.from_matrix(d[:3, :3]).as_rotvec(), d[:3, 3]])
+
+
+def _apply_delta(obj: np.ndarray, wrist_q: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    d = np.eye(4)
+    d[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix()
+    d[:3, 3] = delta[3:]
+    w = obj @ d @ np.linalg.inv(obj) @ _wrist_matrix(wrist_q)
+    quat = Rotation.from_matrix(w[:3, :3]).as_quat()[[3, 0, 1, 2]]
+    q = wrist_qpos_from_pose(w[:3, 3], quat)
+    q[3:] += 2 * np.pi * np.round((wrist_q[3:] - q[3:]) / (2 * np.pi))  # stay on its branch
+    return q
+
+
+def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
+                    progress: bool = False) -> RobotDemo:
+    """C2 on ``robot`` (see the module docstring); returns the refined RobotDemo."""
+    from tqdm.auto import tqdm
+
+    from ..hands import load_hand
+    from ..objects import get_object
+    from ..tasks import get_task
+
+    cfg = config or PhysicalConfig()
+    t0 = time.perf_counter()
+    core = _core(robot)
+    before = validate(robot, cfg.stability, core=core)
+    task = get_task(robot.task)
+    k_obj = list(robot.object_names).index(task.manipulated.name)
+    hand = load_hand(robot.hand, side=robot.side)
+    obj_def = get_object(task.manipulated.object_name)
+    n_t, n_x = robot.n_frames, robot.qpos.shape[1]
+    delta_wrist = np.zeros((n_t, 6))  # object-frame wrist correction
+    delta_joint = np.zeros((n_t, n_x - 6))
+    weight = np.zeros(n_t)  # 1 inside a repaired run, ramps outside
+    repairs = []
+    runs = _runs(before.unstable_frames)
+    keyframes = [np.unique(np.append(r[:: cfg.keyframe_stride], r[-1])) for r in runs]
+    bar = tqdm(total=sum(len(k) for k in keyframes), desc=f"C2 {robot.task}/{robot.hand}",
+               disable=not progress)
+    for run, keys in zip(runs, keyframes, strict=True):
+        key_dw, key_dj, prev = [], [], None
+        for f in keys:
+            obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
+            gm = GraspModel(hand, obj_def, robot.object_pose[f, k_obj], cfg.force_closure)
+            init = None
+            if prev is not None:  # carry the previous keyframe's correction over
+                init = robot.qpos[f].copy()
+                init[:6] = _apply_delta(obj, robot.qpos[f, :6], prev[0])
+                init[6:] += prev[1]
+            res = repair_frame(gm, robot.qpos[f], init)
+            dw = _object_delta(obj, _wrist_matrix(robot.qpos[f, :6]), _wrist_matrix(res.x[:6]))
+            dj = res.x[6:] - robot.qpos[f, 6:]
+            key_dw.append(dw)
+            key_dj.append(dj)
+            prev = (dw, dj)
+            repairs.append({"frame": int(f), "energy_before": res.energy_before,
+                            "energy_after": res.energy_after, "iterations": res.iterations,
+                            "min_dist_before_m": float(res.dist_before.min(initial=0.0)),
+                            "min_dist_after_m": float(res.dist_after.min(initial=0.0))})
+            bar.update()
+        key_dw, key_dj = np.array(key_dw), np.array(key_dj)
+        for c in range(6):
+            delta_wrist[run, c] = np.interp(run, keys, key_dw[:, c])
+        for c in range(n_x - 6):
+            delta_joint[run, c] = np.interp(run, keys, key_dj[:, c])
+        weight[run] = 1.0
+        for side, edge in ((-1, run[0]), (1, run[-1])):
+            for step in range(1, cfg.blend_frames + 1):
+                f = edge + side * step
+                if 0 <= f < n_t and weight[f] < 1.0:
+                    w = 1.0 - step / (cfg.blend_frames + 1)
+                    if w > weight[f]:
+                        weight[f] = w
+                        delta_wrist[f] = delta_wrist[edge]
+                        delta_joint[f] = delta_joint[edge]
+    bar.close()
+    qpos = robot.qpos.copy()
+    for f in np.flatnonzero(weight > 0):
+        obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
+        qpos[f, :6] = _apply_delta(obj, robot.qpos[f, :6], weight[f] * delta_wrist[f])
+        qpos[f, 6:] = np.clip(robot.qpos[f, 6:] + weight[f] * delta_joint[f],
+                              hand.joint_limits[:, 0], hand.joint_limits[:, 1])
+        qpos[f, 6:] = hand.enforce_couplings(qpos[f, 6:])
+    target = qpos + (robot.control_qpos - robot.qpos)
+    refined = robot.replace(qpos=qpos, target_qpos=target)
+    refined = _refresh_sites(refined, hand)
+    after = validate(refined, cfg.stability, frames=before.contact_frames, core=_core(refined))
+    elapsed = time.perf_counter() - t0
+    quality = {
+        "stable_fraction_before": before.stable_fraction,
+        "stable_fraction_after": after.stable_fraction,
+        "contact_frames": int(len(before.contact_frames)),
+        "repaired_frames": int((weight >= 1.0).sum()),
+        "keyframes": len(repairs),
+        "max_drift_before_m": float(before.drift_pos_m.max(initial=0.0)),
+        "max_drift_after_m": float(after.drift_pos_m.max(initial=0.0)),
+        "min_contact_dist_after_m": float(min((r["min_dist_after_m"] for r in repairs),
+                                              default=0.0)),
+        "time_s": elapsed,
+    }
+    history = {"config": asdict(cfg), "repairs": repairs,
+               "unstable_before": before.unstable_frames.tolist(),
+               "unstable_after": after.unstable_frames.tolist()}
+    out = refined.replace(quality={**robot.quality, "physical": quality})
+    return out.with_history("refine_physical", **history)
+
+
+def _refresh_sites(robot: RobotDemo, hand: object) -> RobotDemo:
+    """Recompute tip and keypoint positions of the (changed) qpos with MuJoCo FK."""
+    import mujoco
+
+    model = hand.compile()
+    data = mujoco.MjData(model)
+    names = (*hand.wrist_joint_names, *hand.joint_names)
+    qadr = [model.jnt_qposadr[model.joint(n).id] for n in names]
+    tips = [model.site(hand.tip_sites[f]).id for f in hand.fingers]
+    kps = [model.site(s).id for _, s, lvl in hand.keypoint_sites if lvl != "tip"]
+    tip_pos = np.empty_like(robot.tip_pos)
+    kp_pos = np.empty_like(robot.keypoint_pos)
+    for t in range(robot.n_frames):
+        data.qpos[qadr] = robot.qpos[t]
+        mujoco.mj_kinematics(model, data)
+        tip_pos[t] = data.site_xpos[tips]
+        kp_pos[t] = data.site_xpos[kps]
+    return robot.replace(tip_pos=tip_pos, keypoint_pos=kp_pos)
