@@ -26,18 +26,21 @@ def _write_text(path: Path, text: str) -> None:
 
 def cmd_build(args: argparse.Namespace) -> int:
     from .hands import HAND_NAMES
-    from .references import build_gt_references
-    from .tasks import TASK_NAMES
+    from .references import VARIANTS, build_references, default_plan, hand_key
+    from .tasks import TASK_NAMES, get_task
 
-    tasks = list(TASK_NAMES) if args.task == "all" else [args.task]
-    hands = list(HAND_NAMES) if args.hand == "all" else [args.hand]
-    if args.variant != "gt":
-        raise SystemExit(f"variant {args.variant!r} is not available yet: only 'gt' (the refined "
-                         "variants come with the physical refinement stage)")
-    written = build_gt_references(tasks, hands, Path(args.output) if args.output else None,
-                                  force=args.force)
-    print(f"wrote {len(written)} reference(s); {len(tasks) * len(hands) - len(written)} were "
-          "up to date")
+    tasks = list(TASK_NAMES) if args.task == "all" else [get_task(args.task).name]
+    hands = list(HAND_NAMES) if args.hand == "all" else [hand_key(args.hand)]
+    if args.variant == "default":
+        plan = default_plan(tasks, hands)
+    elif args.variant in VARIANTS:
+        plan = [(t, h, args.variant) for t in tasks for h in hands]
+    else:
+        raise ValueError(f"unknown variant {args.variant!r}; expected 'default' or one of "
+                         f"{', '.join(VARIANTS)}")
+    written = build_references(plan, Path(args.output) if args.output else None,
+                               force=args.force)
+    print(f"wrote {len(written)} reference(s); {len(plan) - len(written)} were up to date")
     return 0
 
 
@@ -104,7 +107,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build", help="build robot references for the environments")
     p.add_argument("--task", default="all", help="task key or 'all'")
     p.add_argument("--hand", default="all", help="hand key or 'all'")
-    p.add_argument("--variant", default="gt", help="reference variant (gt)")
+    p.add_argument("--variant", default="default",
+                   help="full | gt | no_c1 | no_c2 | raw, or default (full + gt for every "
+                        "pair, and the ablations for XHand)")
     p.add_argument("-o", "--output", default=None, help="trajectories root (default: shipped)")
     p.add_argument("--force", action="store_true", help="rebuild up-to-date references too")
     p.set_defaults(func=cmd_build)

@@ -1,11 +1,18 @@
-"""Robot references for the environments: where they live and how the GT ones are made.
+"""Robot references for the environments: where they live and how they are made.
 
-A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/<hand>_<variant>.npz``.
-Variant ``gt`` is the ground-truth human demo retargeted to the hand: ``qpos`` is the kinematic
-retarget (fingertips on the object's surface), ``target_qpos`` the retarget of the same demo with
-the contact fingertips pressed ``SQUEEZE_M`` into the object (the paper's squeeze phase: a PD
-finger stops at the surface and presses with almost no force unless its target lies inside).
-The refined variants (raw -> C1 -> retarget -> C2) are written by the refinement stages.
+A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
+
+* ``<hand>.npz`` (variant ``full``): the paper's chain on the monocular estimate: human_raw ->
+  C1 (geometric refinement) -> retarget -> C2 (squeeze phase + stability repair);
+* ``<hand>_gt.npz`` (``gt``): the ground-truth human demo retargeted, with the squeeze phase;
+* ablations (the paper's, on XHand): ``<hand>_no_c1.npz`` (raw -> retarget -> C2),
+  ``<hand>_no_c2.npz`` (raw -> C1 -> retarget), ``<hand>_raw.npz`` (raw -> retarget).
+
+``qpos`` is the kinematic retarget (fingertips on the object's surface); with the squeeze phase,
+``target_qpos`` is the retarget of the same demo with the contact fingertips pressed
+``SQUEEZE_DEPTH_M[hand]`` into the object (a PD finger stops at the surface and presses with
+almost no force unless its target lies inside). Contact comes from the demo's flags: GT's, or
+C1's contact rule on the estimate (also when C1's optimisation is skipped).
 """
 
 from __future__ import annotations
@@ -15,9 +22,15 @@ from pathlib import Path
 from .demo import HumanDemo, RobotDemo
 from .hands import HAND_NAMES, UnknownHandError
 from .paths import data_dir
-from .tasks import TASK_NAMES, get_task
+from .tasks import get_task
 
-VARIANTS = ("gt",)
+VARIANTS = ("full", "gt", "no_c1", "no_c2", "raw")
+_USES = {"full": (True, True), "no_c1": (False, True), "no_c2": (True, False),
+         "raw": (False, False)}  # variant -> (C1, C2) on the estimate
+# Squeeze depth per hand (the paper's per-hand squeeze phase). One value for all five hands for
+# now: the GT Arti-MANO replay was tuned at 15 mm (10 and 20 mm were measured worse).
+SQUEEZE_DEPTH_M = {"xhand": 0.015, "allegro": 0.015, "inspire": 0.015, "shadow": 0.015,
+                   "arti_mano": 0.015}
 
 
 class MissingReferenceError(FileNotFoundError):
@@ -39,9 +52,10 @@ def hand_key(hand: str) -> str:
 
 
 def reference_path(task: str, hand: str, variant: str = "gt", root: Path | None = None) -> Path:
-    """``<root>/<task>/<hand>_<variant>.npz`` (root: the shipped trajectories folder)."""
+    """``<root>/<task>/<hand>[_<variant>].npz`` (root: the shipped trajectories folder)."""
     root = Path(root) if root is not None else data_dir("trajectories")
-    return root / get_task(task).name / f"{hand_key(hand)}_{variant}.npz"
+    suffix = "" if variant == "full" else f"_{variant}"
+    return root / get_task(task).name / f"{hand_key(hand)}{suffix}.npz"
 
 
 def load_reference(task: str, hand: str, variant: str = "gt", root: Path | None = None
@@ -56,35 +70,108 @@ def load_reference(task: str, hand: str, variant: str = "gt", root: Path | None 
     return RobotDemo.load(path)
 
 
+def retarget_reference(human: HumanDemo, hand: str, squeeze: bool = True) -> RobotDemo:
+    """Retarget ``human`` to ``hand``: kinematic qpos, plus (``squeeze``) the PD targets of the
+    same demo with its contact fingertips pressed ``SQUEEZE_DEPTH_M[hand]`` into the object."""
+    from .retarget import Retargeter
+    from .synth.build import squeezed
+
+    key = hand_key(hand)
+    robot = Retargeter(key, side=human.side)(human)
+    if not squeeze or human.contact is None:
+        return robot
+    depth = SQUEEZE_DEPTH_M[key]
+    target = Retargeter(key, side=human.side)(squeezed(human, depth))
+    return robot.replace(target_qpos=target.qpos).with_history("squeeze_phase", depth_m=depth)
+
+
 def gt_reference(human: HumanDemo, hand: str) -> RobotDemo:
     """Retarget a ground-truth human demo to ``hand``: kinematic qpos + squeezed PD targets."""
-    from .retarget import Retargeter
-    from .synth.build import SQUEEZE_M, squeezed
-
-    retargeter = Retargeter(hand_key(hand), side=human.side)
-    robot = retargeter(human)
-    target = Retargeter(hand_key(hand), side=human.side)(squeezed(human, SQUEEZE_M))
-    return robot.replace(target_qpos=target.qpos).with_history(
-        "reference", variant="gt", squeeze_m=SQUEEZE_M)
+    return retarget_reference(human, hand).with_history("reference", variant="gt")
 
 
-def build_gt_references(tasks: list[str] | None = None, hands: list[str] | None = None,
-                        root: Path | None = None, force: bool = False,
-                        progress: bool = True) -> list[Path]:
-    """Write ``<task>/<hand>_gt.npz`` for every pair (skipping existing files unless ``force``)."""
+def estimate_reference(raw: HumanDemo, hand: str, variant: str,
+                       refined: HumanDemo | None = None) -> RobotDemo:
+    """An estimate-based variant (``full``, ``no_c1``, ``no_c2``, ``raw``) of ``raw``.
+    ``refined``: C1's output for ``raw`` if already computed (it is a pure function of raw)."""
+    from .refine.geometric import refine_geometric
+
+    if variant not in _USES:
+        raise ValueError(f"unknown estimate variant {variant!r}; expected one of {sorted(_USES)}")
+    use_c1, use_c2 = _USES[variant]
+    if use_c1:
+        human = refined if refined is not None else refine_geometric(raw).demo
+    else:  # contact flags by C1's rule on the unrefined estimate, geometry untouched
+        from .refine.config import GeometricConfig
+
+        human = refine_geometric(raw, GeometricConfig(stages=())).demo
+    robot = retarget_reference(human, hand, squeeze=use_c2)
+    if use_c2:
+        from .refine.physical import refine_physical
+
+        robot = refine_physical(robot)
+    return robot.with_history("reference", variant=variant)
+
+
+def default_plan(tasks: list[str], hands: list[str]) -> list[tuple[str, str, str]]:
+    """What ``v2p build`` makes by default: ``full`` and ``gt`` for every pair, plus the
+    paper's ablation variants (no C1, no C2, neither) for XHand."""
+    plan = []
+    for task in tasks:
+        for hand in hands:
+            plan += [(task, hand, "full"), (task, hand, "gt")]
+            if hand == "xhand":
+                plan += [(task, hand, v) for v in ("no_c1", "no_c2", "raw")]
+    return plan
+
+
+def _up_to_date(path: Path, source_hash: str, variant: str) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        existing = RobotDemo.load(path)
+    except ValueError:
+        return False  # unreadable or invalid: rebuild it
+    variants = [h.get("variant") for h in existing.history if h.get("stage") == "reference"]
+    root_hash = existing.quality.get("source_demo_root", existing.source_demo)
+    return root_hash == source_hash and variants[-1:] == [variant]
+
+
+def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
+                     force: bool = False, progress: bool = True) -> list[Path]:
+    """Write every (task, hand, variant) of ``plan``; finished, up-to-date files are skipped
+    (resumable: a reference is a pure function of its human demo), each write is atomic."""
     from tqdm.auto import tqdm
 
     root = Path(root) if root is not None else data_dir("trajectories")
-    tasks = [get_task(t).name for t in (tasks or TASK_NAMES)]
-    hands = [hand_key(h) for h in (hands or HAND_NAMES)]
-    written = []
-    pairs = [(t, h) for t in tasks for h in hands]
-    for task, hand in tqdm(pairs, desc="gt references", disable=not progress):
-        path = reference_path(task, hand, "gt", root)
-        human_path = root / task / "human_gt.npz"
-        if path.is_file() and not force:
-            existing = RobotDemo.load(path)
-            if existing.source_demo == HumanDemo.load(human_path).content_hash():
-                continue
-        written.append(gt_reference(HumanDemo.load(human_path), hand).save(path))
+    written, refined = [], {}
+    for task, hand, variant in tqdm(plan, desc="references", disable=not progress):
+        task, hand = get_task(task).name, hand_key(hand)
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
+        source = root / task / ("human_gt.npz" if variant == "gt" else "human_raw.npz")
+        human = HumanDemo.load(source)
+        path = reference_path(task, hand, variant, root)
+        if not force and _up_to_date(path, human.content_hash(), variant):
+            continue
+        if variant == "gt":
+            robot = gt_reference(human, hand)
+        else:
+            if _USES[variant][0] and task not in refined:
+                refined[task] = _refined_for(human, root / task / "human_refined.npz")
+            robot = estimate_reference(human, hand, variant, refined.get(task))
+        robot = robot.replace(quality={**robot.quality, "source_demo_root": human.content_hash()})
+        written.append(robot.save(path))
     return written
+
+
+def _refined_for(raw: HumanDemo, shipped: Path) -> HumanDemo:
+    """C1's output for ``raw``: the shipped file when it was made from this raw, else computed."""
+    from .refine.geometric import refine_geometric
+
+    if shipped.is_file():
+        demo = HumanDemo.load(shipped)
+        sources = [h.get("raw_content_hash") for h in demo.history]
+        if raw.content_hash() in sources:
+            return demo
+    return refine_geometric(raw).demo
