@@ -31,12 +31,12 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     tasks = list(TASK_NAMES) if args.task == "all" else [get_task(args.task).name]
     hands = list(HAND_NAMES) if args.hand == "all" else [hand_key(args.hand)]
-    if args.variant == "default":
+    if args.variant == "paper":
         plan = default_plan(tasks, hands)
     elif args.variant in VARIANTS:
         plan = [(t, h, args.variant) for t in tasks for h in hands]
     else:
-        raise ValueError(f"unknown variant {args.variant!r}; expected 'default' or one of "
+        raise ValueError(f"unknown variant {args.variant!r}; expected 'paper' or one of "
                          f"{', '.join(VARIANTS)}")
     written = build_references(plan, Path(args.output) if args.output else None,
                                force=args.force)
@@ -107,9 +107,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build", help="build robot references for the environments")
     p.add_argument("--task", default="all", help="task key or 'all'")
     p.add_argument("--hand", default="all", help="hand key or 'all'")
-    p.add_argument("--variant", default="default",
-                   help="full | gt | no_c1 | no_c2 | raw, or default (full + gt for every "
-                        "pair, and the ablations for XHand)")
+    p.add_argument("--variant", default="gt",
+                   help="gt (default: what the environments load) | full | no_c1 | no_c2 | raw,"
+                        " or paper (full + gt for every pair and the ablations for XHand)")
     p.add_argument("-o", "--output", default=None, help="trajectories root (default: shipped)")
     p.add_argument("--force", action="store_true", help="rebuild up-to-date references too")
     p.set_defaults(func=cmd_build)

@@ -1,0 +1,55 @@
+"""`v2p build`: references from the shipped human demos, resumable, atomic."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from v2p_envs.demo import RobotDemo
+from v2p_envs.paths import data_dir
+from v2p_envs.references import build_references, default_plan, reference_path
+
+
+@pytest.fixture()
+def root(tmp_path):
+    src = data_dir("trajectories") / "place_orange"
+    dst = tmp_path / "place_orange"
+    dst.mkdir()
+    for name in ("human_gt.npz", "human_raw.npz", "human_refined.npz"):
+        if (src / name).is_file():
+            shutil.copy(src / name, dst / name)
+    return tmp_path
+
+
+def test_gt_reference_build_is_resumable_and_reproduces_the_shipped_file(root):
+    plan = [("place_orange", "inspire", "gt")]
+    (path,) = build_references(plan, root, progress=False)
+    assert path == reference_path("place_orange", "inspire", "gt", root)
+    assert build_references(plan, root, progress=False) == []  # up to date: skipped
+    shipped = RobotDemo.load(reference_path("place_orange", "inspire", "gt"))
+    built = RobotDemo.load(path)
+    np.testing.assert_array_equal(built.qpos, shipped.qpos)
+    np.testing.assert_array_equal(built.target_qpos, shipped.target_qpos)
+    path.write_bytes(b"not an npz")  # a corrupt file is rebuilt, not trusted
+    assert build_references(plan, root, progress=False) == [path]
+    RobotDemo.load(path)
+
+
+def test_default_plan_has_full_and_gt_everywhere_and_ablations_for_xhand():
+    plan = default_plan(["hammer"], ["xhand", "allegro"])
+    assert ("hammer", "allegro", "full") in plan and ("hammer", "allegro", "gt") in plan
+    assert {v for t, h, v in plan if h == "xhand"} == {"full", "gt", "no_c1", "no_c2", "raw"}
+    assert not [v for t, h, v in plan if h == "allegro" and v in ("no_c1", "no_c2", "raw")]
+
+
+@pytest.mark.slow
+def test_full_chain_for_one_task_and_hand(root):
+    (path,) = build_references([("place_orange", "xhand", "full")], root, progress=False)
+    robot = RobotDemo.load(path)
+    stages = [h["stage"] for h in robot.history]
+    assert stages[-4:] == ["retarget", "squeeze_phase", "refine_physical", "reference"]
+    assert "refine_geometric" in stages
+    q = robot.quality["physical"]
+    assert 0.0 <= q["stable_fraction_before"] <= 1.0 and q["time_s"] > 0
