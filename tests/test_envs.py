@@ -94,7 +94,7 @@ def test_reference_state_initialisation_and_eval_reset(orange_xhand):
         env.reset(seed=seed)
         starts.add(int(core.frame[0]))
         g = core.bank.offset[0] + core.frame[0]
-        np.testing.assert_allclose(core.datas[0].qpos[core.ids.qadr], core.bank.qpos[g])
+        np.testing.assert_allclose(core.qpos[0, core.ids.qadr], core.bank.qpos[g])
     assert len(starts) > 1
     _, info = env.reset(seed=0, options={"eval": True})
     assert info["frame"] == 0
@@ -145,19 +145,36 @@ def test_curriculum_factor_tightens_to_the_evaluation_thresholds():
 
 def test_domain_randomisation_changes_parameters_in_training_not_in_eval():
     env = TrackingEnv("hammer", "xhand")
-    nominal, model = env.core.model, env.core.models[0]
+    nominal, params = env.core.model, env.core.params
     env.reset(seed=0)
     obj = env.core.ids.obj_body
-    assert model is not nominal
-    assert model.body_mass[obj] != nominal.body_mass[obj]
-    assert not np.allclose(model.opt.gravity, nominal.opt.gravity)
+    assert params["body_mass"][0, obj] != nominal.body_mass[obj]
+    assert not np.allclose(params["gravity"][0], nominal.opt.gravity)
     env.reset(seed=0, options={"eval": True})
-    assert model.body_mass[obj] == nominal.body_mass[obj]
-    np.testing.assert_array_equal(model.geom_friction, nominal.geom_friction)
+    assert params["body_mass"][0, obj] == nominal.body_mass[obj]
+    np.testing.assert_array_equal(params["geom_friction"][0], nominal.geom_friction)
     env.close()
     off = TrackingEnv("hammer", "xhand", randomization=None)
-    assert off.core.models[0] is off.core.model
+    assert off.core.params is None
     off.close()
+
+
+def test_randomised_mass_changes_the_physics():
+    def drop(mass_scale: float) -> float:
+        from dataclasses import replace
+
+        from v2p_envs.envs import Randomization
+
+        rand = Randomization(gravity_scale=(1, 1), gravity_tilt_rad=0.0,
+                             friction_scale=(1, 1), object_mass_scale=(mass_scale, mass_scale))
+        env = TrackingEnv("place_orange", "xhand", randomization=replace(rand))
+        env.reset(seed=0, options={"start_frame": 120})
+        for _ in range(10):
+            *_, info = env.step(env.reference_action())
+        env.close()
+        return info["error/object_pos"]
+
+    assert drop(1.0) != drop(3.0)
 
 
 def test_residual_wrapper_with_zero_residual_reproduces_the_base():
@@ -277,11 +294,12 @@ def test_a_diverged_simulation_ends_the_episode_with_zero_reward(orange_xhand):
     env.reset(seed=0, options={"eval": True})
     core = env.core
     # Make the next step blow up: a NaN velocity makes MuJoCo reset the data mid-step.
-    core.datas[0].qvel[core.ids.dadr[0]] = np.nan
+    core.qvel[0, core.ids.dadr[0]] = np.nan
     *_, reward, term, trunc, info = env.step(env.reference_action())
     assert term and reward == 0.0 and "physics" in info["fail_reasons"]
-    assert np.isfinite(core.datas[0].qpos).all()
-    assert core.datas[0].warning[mujoco.mjtWarning.mjWARN_BADQACC].number >= 0
+    assert np.isfinite(core.qpos).all()
+    warnings = core.batch.bind("warning")[0]
+    assert warnings[mujoco.mjtWarning.mjWARN_BADQVEL, 0] >= 1
 
 
 def test_sb3_vec_env_adapter_reports_episodes_like_monitor():

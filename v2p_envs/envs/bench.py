@@ -3,8 +3,10 @@
 Workload: every copy replays the reference from frame 0 (the zero-residual actions, eval resets,
 no randomisation), so environments and raw physics integrate the same contact-rich states. Raw
 rates: the recorded control sequence stepped with ``mj_step`` in a Python loop (one thread), and
-with ``mujoco.rollout`` over N copies on the machine's threads in one call (the best case for
-batched physics). Ratios: env control steps/s x substeps over raw physics steps/s.
+by ``mjbatch`` over N copies on the machine's threads without any Python per step but setting
+the controls (the best case for batched physics). Ratios: env control steps/s x substeps over
+raw physics steps/s. The single env's Python overhead is its non-physics CPU time over its
+physics CPU time, both measured inside the same run.
 """
 
 from __future__ import annotations
@@ -20,16 +22,16 @@ from .vector_env import TrackingVectorEnv
 
 
 def _episode_controls(env: TrackingEnv) -> tuple[np.ndarray, np.ndarray, int]:
-    """(initial full-physics state, ctrl sequence (T, nu)) of the eval reference replay."""
+    """(initial integration state, full ctrl vectors (T, nu)) of the eval reference replay."""
     core = env.core
     env.reset(seed=0, options={"eval": True})
-    state = np.empty(mujoco.mj_stateSize(core.model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
-    mujoco.mj_getState(core.model, core.datas[0], state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state = core.batch.bind("state")[0].copy()
     ctrls = []
     while True:
         a = env.reference_action()
-        ctrls.append(core.datas[0].ctrl.copy())
-        ctrls[-1][core.ids.act] = core.ctrl_from_action(a[None])[0]
+        full = core.ctrl[0].copy()
+        full[core.ids.act] = core.ctrl_from_action(a[None])[0]
+        ctrls.append(full)
         *_, term, trunc, _ = env.step(a)
         if term or trunc:
             break
@@ -37,27 +39,30 @@ def _episode_controls(env: TrackingEnv) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 def raw_rates(env: TrackingEnv, n_copies: int, threads: int) -> dict[str, float]:
-    """Raw physics steps/s: one thread (Python loop) and ``threads`` threads (rollout)."""
-    from mujoco import rollout
+    """Raw physics steps/s: one thread (Python ``mj_step`` loop) and ``threads`` threads
+    (``mjbatch``, ``n_copies`` copies, controls set once per control step)."""
+    import mjbatch
 
     model = env.core.model
     state, ctrls, sub = _episode_controls(env)
-    control = np.repeat(ctrls, sub, axis=0)  # (T * substeps, nu)
     data = mujoco.MjData(model)
-    mujoco.mj_setState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    mujoco.mj_setState(model, data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
     t = time.perf_counter()
-    for u in control:
+    for u in ctrls:
         data.ctrl[:] = u
-        mujoco.mj_step(model, data)
-    one = len(control) / (time.perf_counter() - t)
-    datas = [mujoco.MjData(model) for _ in range(threads)]
-    init = np.repeat(state[None], n_copies, axis=0)
-    ctl = np.repeat(control[None], n_copies, axis=0)
-    with rollout.Rollout(nthread=threads) as pool:
-        pool.rollout(model, datas, init[:1], ctl[:1, :10])  # warm the pool
-        t = time.perf_counter()
-        pool.rollout(model, datas, init, ctl)
-        multi = n_copies * len(control) / (time.perf_counter() - t)
+        for _ in range(sub):
+            mujoco.mj_step(model, data)
+    one = len(ctrls) * sub / (time.perf_counter() - t)
+    batch = mjbatch.Batch(model, n_copies, num_threads=threads)
+    rows, ctrl = batch.bind("state"), batch.bind("ctrl")
+    rows[:] = state
+    batch.step(nstep=1)  # load the states (and warm the pool)
+    rows[:] = state
+    t = time.perf_counter()
+    for u in ctrls:
+        ctrl[:] = u
+        batch.step(nstep=sub)
+    multi = n_copies * len(ctrls) * sub / (time.perf_counter() - t)
     return {"raw_1thread": one, f"raw_{threads}threads": multi, "substeps": sub,
             "episode_steps": len(ctrls)}
 

@@ -1,14 +1,13 @@
 """The batched tracking simulation behind :class:`TrackingEnv` and :class:`TrackingVectorEnv`.
 
-One :class:`TrackingCore` steps ``n`` copies of one scene (each with its own ``MjData`` and, under
-domain randomisation, its own ``MjModel`` copy). Everything that is not physics (action mapping,
-observations, rewards, termination) is numpy over the batch, so one copy and sixteen cost nearly
-the same Python time. Physics of a control step: ``substeps`` calls of ``mj_step`` with the
-control held, then ``mj_forward`` at the reached state so that positions, contacts and contact
-sensors describe that state. With ``n > 1`` the substeps run in MuJoCo's ``rollout`` thread pool
-(C++ threads, no GIL); with ``n == 1`` directly. Both paths give bit-identical results: the
-warm-start of the constraint solver is reset to the last ``mj_forward``'s ``qacc`` at every
-control step boundary (rollout does not hand the internal warm-start back).
+One :class:`TrackingCore` steps ``n`` copies of one scene with ``mjbatch`` (MuJoCo on a C++
+thread pool, GIL released; each copy keeps its full integration state, warm-start included, so
+a copy steps exactly like ``mj_step`` on its own ``MjData``: bit-identical to
+:func:`v2p_envs.sim.replay.replay` and to a single environment). The batch ends every control
+step with ``mj_forward`` so positions, contacts and contact sensors describe the reached state.
+Everything that is not physics (action mapping, observations, rewards, termination) is numpy
+over the batch's live (n, ...) views, so one copy and sixteen cost nearly the same Python time.
+Domain randomisation writes per-copy model parameters (``Batch.expand``).
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ from .randomize import Randomization, apply_randomization
 from .reference_bank import ReferenceBank
 from .termination import GRACE_STEPS, Curriculum, exceeded, thresholds
 
-_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-start included)
 # Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
 # joint (actuator control) ranges. Wide enough for every shipped reference (tests check).
 WRIST_POS_LO = np.array([-0.7, -0.7, -0.1])
@@ -160,16 +159,23 @@ class TrackingCore:
         self.error_index = {name: k for k, name in enumerate(kernel_terms)}
         self._check_cols, self._check_thr, self._check_why = thresholds(kernel_terms)
         self._fused_error_maps()
+        import mjbatch
+
+        self.batch = mjbatch.Batch(self.model, self.n, num_threads=max(1, min(
+            self.cfg.n_threads, self.n)), forward=True)
+        b = self.batch
+        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self.time, self.site_xpos = b.bind("time"), b.bind("site_xpos")
+        self.xmat, self.xaxis = b.bind("xmat"), b.bind("xaxis")
+        self.sensordata, self.warmstart = b.bind("sensordata"), b.bind("qacc_warmstart")
         randomized = self.cfg.randomization is not None and self.cfg.randomization.enabled
-        # Under DR every copy owns a model (self.model stays nominal); otherwise they share one.
-        self.models = [_copy_model(self.model) if randomized else self.model
-                       for _ in range(self.n)]
+        # Under DR every copy has its own friction, masses and gravity (self.model: nominal).
+        self.params = ({"geom_friction": b.expand("geom_friction"),
+                        "body_mass": b.expand("body_mass"),
+                        "body_inertia": b.expand("body_inertia"),
+                        "gravity": b.expand("gravity")} if randomized else None)
         self._rand_ids = self._randomized_ids() if randomized else None
-        self.datas = [mujoco.MjData(m) for m in self.models]
-        self._nthread = max(1, min(self.cfg.n_threads, self.n))
-        self._pool = None
-        self._scratch = [mujoco.MjData(self.model) for _ in range(self._nthread)]
-        self.nstate = mujoco.mj_stateSize(self.model, _STATE)
+        self._render_data: mujoco.MjData | None = None
         self.ref = np.zeros(self.n, dtype=int)
         self.frame = np.zeros(self.n, dtype=int)
         self.steps = np.zeros(self.n, dtype=int)
@@ -343,26 +349,26 @@ class TrackingCore:
             start = 0 if eval_mode else int(rng.integers(hi))
         if not 0 <= start < last:
             raise ValueError(f"start frame {start} outside 0..{last - 1}")
-        model, data = self.models[i], self.datas[i]
-        if model is not self.model:
+        if self.params is not None:
             rand = None if eval_mode else self.cfg.randomization
-            apply_randomization(model, self.model, rand, rng, self._rand_ids)
-        mujoco.mj_resetData(model, data)
+            apply_randomization({k: v[i] for k, v in self.params.items()}, self.model, rand,
+                                rng, self._rand_ids)
+        ids = np.array([i])
+        self.batch.reset(ids)  # mj_resetData + mj_forward; the writes below land after it
         g = bank.offset[r] + start
-        data.qpos[self.ids.qadr] = bank.qpos[g]
-        data.qvel[self.ids.dadr] = bank.qvel[g]
+        qpos, qvel = self.qpos[i], self.qvel[i]
+        qpos[self.ids.qadr] = bank.qpos[g]
+        qvel[self.ids.dadr] = bank.qvel[g]
         if self.task is not None:
             m_index = self.task_object_index
             for k, qadr, dadr in self.ids.free_objects:
-                data.qpos[qadr:qadr + 7] = bank.object_pose[g, k]
+                qpos[qadr:qadr + 7] = bank.object_pose[g, k]
                 if k == m_index:
-                    data.qvel[dadr:dadr + 3] = bank.object_linvel[g]
-                    data.qvel[dadr + 3:dadr + 6] = bank.object_rot[g].T @ bank.object_angvel[g]
-        data.ctrl[self.ids.act] = bank.ctrl[g]
-        data.time = _TIME_ORIGIN_S + start * self.dt
-        data.qacc_warmstart[:] = 0.0
-        mujoco.mj_forward(model, data)
-        data.qacc_warmstart[:] = data.qacc
+                    qvel[dadr:dadr + 3] = bank.object_linvel[g]
+                    qvel[dadr + 3:dadr + 6] = bank.object_rot[g].T @ bank.object_angvel[g]
+        self.ctrl[i, self.ids.act] = bank.ctrl[g]
+        self.time[i] = _TIME_ORIGIN_S + start * self.dt
+        self.batch.forward(ids)
         self.ref[i], self.frame[i], self.steps[i] = r, start, 0
         self.failed_eval[i] = False
         self.eval_mode[i] = eval_mode
@@ -389,43 +395,21 @@ class TrackingCore:
     def physics(self, ctrl: np.ndarray) -> np.ndarray:
         """Advance every copy by one control step with ``ctrl`` (n, nu) held. Returns (n,)
         True where the simulation diverged: MuJoCo then resets that copy's data (time 0)."""
-        t_before = np.array([d.time for d in self.datas])
-        act = self.ids.act
-        if self.n == 1:
-            m, d = self.models[0], self.datas[0]
-            d.ctrl[act] = ctrl[0]
-            warm = d.qacc_warmstart.copy()
-            for _ in range(self.substeps):
-                mujoco.mj_step(m, d)
-            d.qacc_warmstart[:] = warm  # same post-step forward as the rollout path
-        else:
-            self._rollout(ctrl)
-        for m, d in zip(self.models, self.datas, strict=True):
-            mujoco.mj_forward(m, d)
-            d.qacc_warmstart[:] = d.qacc
-        t_after = np.array([d.time for d in self.datas])
+        t_before = self.time.copy()
+        self.ctrl[:, self.ids.act] = ctrl
+        self.batch.step(nstep=self.substeps)
         # Normal: time advanced by exactly one control step. After a divergence MuJoCo reset
         # the data (time 0) mid-step, so less time has passed than the step's substeps.
-        return t_after < t_before + self.dt - 0.5 * self.dt / self.substeps
+        return self.time < t_before + self.dt - 0.5 * self.dt / self.substeps
 
-    def _rollout(self, ctrl: np.ndarray) -> None:
-        from mujoco import rollout
-
-        if self._pool is None:
-            self._pool = rollout.Rollout(nthread=self._nthread)
-        state0 = np.empty((self.n, self.nstate))
-        warm = np.empty((self.n, self.model.nv))
-        full = np.empty((self.n, self.model.nu))
-        for i, (m, d) in enumerate(zip(self.models, self.datas, strict=True)):
-            d.ctrl[self.ids.act] = ctrl[i]
-            mujoco.mj_getState(m, d, state0[i], _STATE)
-            warm[i] = d.qacc_warmstart
-            full[i] = d.ctrl
-        control = np.repeat(full[:, None, :], self.substeps, axis=1)
-        state, _ = self._pool.rollout(self.models, self._scratch, state0, control,
-                                      nstep=self.substeps, initial_warmstart=warm)
-        for i, (m, d) in enumerate(zip(self.models, self.datas, strict=True)):
-            mujoco.mj_setState(m, d, state[i, -1], _STATE)
+    def render_data(self, i: int = 0) -> mujoco.MjData:
+        """An ``MjData`` holding copy ``i``'s current state (for rendering and inspection)."""
+        if self._render_data is None:
+            self._render_data = mujoco.MjData(self.model)
+        d = self._render_data
+        mujoco.mj_setState(self.model, d, self.batch.bind("state")[i], _STATE)
+        mujoco.mj_forward(self.model, d)
+        return d
 
     def step(self, action: np.ndarray) -> dict[str, Any]:
         """Apply actions (n, nu) in [-1, 1]; returns the batch's rewards, flags and errors."""
@@ -470,18 +454,9 @@ class TrackingCore:
         linear, wrist angular, joints[, object linear, object angular]; ``rots`` (n, Q, 3, 3)
         wrist[, object]; ``joint_pos``; ``tip_force`` (n, n_tips) N."""
         ids, b = self.ids, self.bank
-        if self.n == 1:
-            d = self.datas[0]
-            qpos, qvel, site = d.qpos[None], d.qvel[None], d.site_xpos[None]
-            xmat = d.xmat[None]
-            axes = d.xaxis[ids.hinge_jnt][None]
-        else:
-            qpos = np.stack([d.qpos for d in self.datas])
-            qvel = np.stack([d.qvel for d in self.datas])
-            site = np.stack([d.site_xpos for d in self.datas])
-            xmat = np.stack([d.xmat for d in self.datas])
-            axes = np.stack([d.xaxis[ids.hinge_jnt] for d in self.datas])
-        rots = xmat[:, ids.rot_bodies].reshape(self.n, -1, 3, 3)
+        qpos, qvel, site = self.qpos, self.qvel, self.site_xpos
+        axes = self.xaxis[:, ids.hinge_jnt]
+        rots = self.xmat[:, ids.rot_bodies].reshape(self.n, -1, 3, 3)
         hv = qvel[:, ids.dadr]
         vel = np.empty((self.n, b.vel.shape[1]))
         vel[:, :3] = hv[:, :3]
@@ -493,9 +468,7 @@ class TrackingCore:
             o = ids.obj_dadr
             vel[:, -6:-3] = qvel[:, o:o + 3]
             vel[:, -3:] = np.einsum("nij,nj->ni", rots[:, 1], qvel[:, o + 3:o + 6])
-            sens = self.datas[0].sensordata[None] if self.n == 1 else np.stack(
-                [d.sensordata for d in self.datas])
-            force = sens[:, ids.force_adr]
+            force = self.sensordata[:, ids.force_adr]
             s["tip_force"] = np.sqrt(np.einsum("nki,nki->nk", force, force))
         return s
 
@@ -580,15 +553,7 @@ class TrackingCore:
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.close()
-            self._pool = None
-
-
-def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-
-    return copy.deepcopy(model)
+        self._render_data = None
 
 
 def with_overrides(config: CoreConfig, **kwargs) -> CoreConfig:

@@ -1,10 +1,11 @@
 """Domain randomisation of gravity, friction and object mass (the paper's DR), per reset.
 
-Each environment copy owns a copy of the compiled model; at a training reset its parameters are
-set to the nominal values times factors drawn uniformly from the ranges below (evaluation resets
-restore the nominal model). Ranges are this project's choice (the paper names the parameters, not
-the ranges): +-5% gravity magnitude with a tilt of up to ~3 degrees, hand and object friction
-+-30%, object mass +-30% (inertia scaled with it, i.e. a density change).
+Each environment copy has its own friction, masses and gravity (``mjbatch`` per-simulation
+model fields); at a training reset they are set to the nominal values times factors drawn
+uniformly from the ranges below (evaluation resets restore the nominal values). The ranges are
+this project's choice (the paper names the parameters, not the ranges): +-5% gravity magnitude
+with a tilt of up to ~3 degrees, hand and object friction +-30%, object mass +-30% (inertia
+scaled with it, i.e. a density change).
 """
 
 from __future__ import annotations
@@ -24,29 +25,31 @@ class Randomization:
     object_mass_scale: tuple[float, float] = (0.7, 1.3)
 
 
-def apply_randomization(model: mujoco.MjModel, nominal: mujoco.MjModel,
+def apply_randomization(target: dict[str, np.ndarray], nominal: mujoco.MjModel,
                         rand: Randomization | None, rng: np.random.Generator,
                         ids: dict[str, np.ndarray]) -> dict[str, float]:
-    """Write nominal x random factors into ``model`` (nominal values when ``rand`` is None)."""
-    model.opt.gravity[:] = nominal.opt.gravity
+    """Write nominal x random factors into one copy's parameter rows ``target`` (views of
+    ``geom_friction``, ``body_mass``, ``body_inertia``, ``gravity``); nominal values when
+    ``rand`` is None."""
+    target["gravity"][:] = nominal.opt.gravity
     geoms = np.concatenate([ids["hand_geoms"], ids["object_geoms"]]).astype(int)
-    model.geom_friction[geoms] = nominal.geom_friction[geoms]
+    target["geom_friction"][geoms] = nominal.geom_friction[geoms]
     bodies = ids["object_bodies"]
-    model.body_mass[bodies] = nominal.body_mass[bodies]
-    model.body_inertia[bodies] = nominal.body_inertia[bodies]
+    target["body_mass"][bodies] = nominal.body_mass[bodies]
+    target["body_inertia"][bodies] = nominal.body_inertia[bodies]
     if rand is None or not rand.enabled:
         return {}
     g = float(rng.uniform(*rand.gravity_scale))
     tilt = rng.uniform(-rand.gravity_tilt_rad, rand.gravity_tilt_rad, size=2)
     direction = np.array([np.sin(tilt[0]), np.sin(tilt[1]), -1.0])
     direction /= np.linalg.norm(direction)
-    model.opt.gravity[:] = g * np.linalg.norm(nominal.opt.gravity) * direction
+    target["gravity"][:] = g * np.linalg.norm(nominal.opt.gravity) * direction
     f_hand = float(rng.uniform(*rand.friction_scale))
     f_obj = float(rng.uniform(*rand.friction_scale))
-    model.geom_friction[ids["hand_geoms"], 0] *= f_hand
-    model.geom_friction[ids["object_geoms"], 0] *= f_obj
+    target["geom_friction"][ids["hand_geoms"], 0] *= f_hand
+    target["geom_friction"][ids["object_geoms"], 0] *= f_obj
     mass = float(rng.uniform(*rand.object_mass_scale))
-    model.body_mass[bodies] *= mass
-    model.body_inertia[bodies] *= mass
+    target["body_mass"][bodies] *= mass
+    target["body_inertia"][bodies] *= mass
     return {"gravity_scale": g, "friction_hand": f_hand, "friction_object": f_obj,
             "object_mass_scale": mass}

@@ -146,11 +146,11 @@ class TrackingEnv(gym.Env):
 
         if self._renderer is None:
             w, h = self.render_size
-            model = self.core.models[0]
+            model = self.core.model
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, w)
             model.vis.global_.offheight = max(model.vis.global_.offheight, h)
             self._renderer = mujoco.Renderer(model, height=h, width=w)
-        self._renderer.update_scene(self.core.datas[0], camera=self.camera)
+        self._renderer.update_scene(self.core.render_data(0), camera=self.camera)
         return self._renderer.render()
 
     def close(self) -> None:

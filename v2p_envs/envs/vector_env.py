@@ -1,6 +1,6 @@
 """``TrackingVectorEnv``: N tracking environments stepped in one process on MuJoCo's threads.
 
-The physics of all copies runs in ``mujoco.rollout``'s C++ thread pool (no GIL, no processes);
+The physics of all copies runs on ``mjbatch``'s C++ thread pool (no GIL, no processes);
 observations, rewards and resets are numpy over the batch (:class:`~.core.TrackingCore`). Copy
 ``i`` behaves exactly like a :class:`~.tracking_env.TrackingEnv` seeded with ``seed + i``: the
 same physics path and the same per-copy random stream. Autoreset: same step (gymnasium's
