@@ -31,7 +31,9 @@ def geo() -> HandGeometry:
 
 @pytest.fixture(scope="module")
 def grasps() -> dict[str, Grasp]:
-    return {t: synthesize_task_grasp(t, np.random.default_rng(1), **FAST)
+    # the brush's enveloping grasp (palm and opposing thumb) needs the full restarts to settle
+    return {t: synthesize_task_grasp(t, np.random.default_rng(1), **({} if t == "use_brush"
+                                                                      else FAST))
             for t in ("stack_blocks", "use_brush", "hold_microphone")}  # fmt: skip
 
 
@@ -130,6 +132,18 @@ def test_task_grasp_meets_targets(task: str, grasps: dict[str, Grasp], geo: Hand
     assert world_z.min() > 0.0
     approach = g.approach_dir
     assert (g.wrist_pos - g.keypoints.mean(0)) @ approach > 0.0  # wrist on the approach side
+
+
+def test_enveloping_power_grasp(grasps: dict[str, Grasp], geo: HandGeometry) -> None:
+    """The brush's power grasp envelops the handle: palm on the surface, thumb against fingers."""
+    g = grasps["use_brush"]
+    posed = geo.pose(g.hand_pose, g.wrist_rot, g.wrist_pos)
+    sd = get_object(g.object_name).signed_distance
+    assert 1000.0 * sd(posed.palm_points.numpy()).min() <= 2.0
+    pads, eps = posed.pads.numpy(), 1e-4
+    grad = np.stack([(sd(pads + eps * e) - sd(pads - eps * e)) / (2 * eps) for e in np.eye(3)], -1)
+    fingers = grad[1:].mean(0)
+    assert grad[0] @ fingers / np.linalg.norm(fingers) < -0.1  # the thumb pushes against them
 
 
 def _fcl_depth_mm(g: Grasp, a: np.ndarray, b: np.ndarray, radii: np.ndarray) -> float:

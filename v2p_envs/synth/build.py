@@ -208,3 +208,4 @@ def squeezed(demo: HumanDemo, depth_m: float, ramp_s: float = SQUEEZE_RAMP_S) ->
         depth = depth_m * profile[:, i, None]
         kp[:, TIP_INDICES[i]] += depth * inward[:, i]
     return demo.replace(keypoints=kp).with_history("squeeze", depth_m=depth_m, ramp_s=ramp_s)
+

@@ -6,6 +6,9 @@ penalty objective (all distance terms in millimetres, squared):
 
 * *contact*: each contact finger's pad (:mod:`.hand_geometry`) at signed distance ``-squeeze_m``;
   for power and handle grasps a weak one-sided pull of the palm points onto the surface;
+* *envelop* (power grasps of the tasks in ``_TASK_ENVELOP``): a strong palm pull and the thumb
+  opposing the fingers (its pad's surface normal against their mean normal), a hollow object
+  wrapped on its outside;
 * *penetration*: every capsule axis sample's ``sdf - radius`` below 0 (torch analytic SDF of the
   object's primitives, :class:`~.hand_geometry.ObjectSDF`), heavily weighted; likewise the table
   plane (z = 0 of the world with the object at rest) when a table pose is given;
@@ -88,7 +91,19 @@ _YAW_SPAN = 25.0
 _LR = (0.06, 0.04, 0.004)  # Adam step sizes: hinges (rad), wrist rotvec (rad), wrist position (m)
 _PALM_CENTRE = (-0.06, -0.017, -0.012)  # canonical palm surface centre, relative to the wrist
 _W = {"contact": 1.0, "pull": 0.01, "pen": 30.0, "table": 30.0, "approach": 400.0,
-      "side": 1.0, "site": 0.05, "prior": 2.0}  # fmt: skip
+      "side": 1.0, "site": 0.05, "prior": 2.0, "oppose": 100.0}  # fmt: skip
+# Enveloping power grasps (``envelop=True``): the palm pulled onto the surface with this weight
+# (instead of ``_W["pull"]``), and the thumb pad's surface normal within acos(0.5) = 60 degrees of
+# the opposite of the fingers' mean normal, so the thumb pushes against the fingers and the palm
+# closes the grip (force closure) instead of all pads pressing from one side.
+ENVELOP_PULL = 1.0
+OPPOSITION_COS = 0.5
+# Tasks whose power grasp envelops: the brush's fingertip-only grip let the handle roll out of
+# the hand during the strokes (lost at frame 88); with palm contact and an opposing thumb it holds.
+# The other power grasps keep the plain objective: on the microphone it moved the thumb pad 2-4
+# mm off the surface and its replay became fragile; on the cup the thumb could not reach the
+# body's side (5-20 mm off), see the closing report of issue 4.
+_TASK_ENVELOP = frozenset({"use_brush"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,7 +172,8 @@ class _Problem:
 
     def __init__(self, geo: HandGeometry, sdf: ObjectSDF, target: ObjectSDF, grasp_type: str,
                  fingers: tuple[str, ...], a: np.ndarray, site: np.ndarray,
-                 axis: np.ndarray | None, table: np.ndarray | None, squeeze_m: float) -> None:
+                 axis: np.ndarray | None, table: np.ndarray | None, squeeze_m: float,
+                 envelop: bool = False) -> None:
         import torch
 
         def tensor(x: Any) -> Any:
@@ -169,6 +185,18 @@ class _Problem:
         self.squeeze_mm = 1000.0 * squeeze_m
         self.prior = torch.as_tensor(SYNERGIES[grasp_type])
         self.cos_tol = float(np.cos(APPROACH_TOLERANCE_RAD))
+        self.envelop = envelop and grasp_type == "power"
+        self.pull_w = ENVELOP_PULL if self.envelop else _W["pull"]
+
+    def _normals(self, pts: Any) -> Any:
+        """Outward unit normals (..., 3) of the object's surface near points (..., 3): central
+        differences of the signed distance (differentiable in the points)."""
+        import torch
+
+        eps = 1e-4
+        grad = torch.stack([(self.sdf(pts + eps * e) - self.sdf(pts - eps * e)) / (2 * eps)
+                            for e in torch.eye(3, dtype=pts.dtype)], dim=-1)
+        return grad / (grad.norm(dim=-1, keepdim=True) + 1e-9)
 
     def wrist(self, rotvec: Any, rot0: Any) -> Any:
         return rotations.axis_angle_to_matrix(rotvec) @ rot0
@@ -185,6 +213,12 @@ class _Problem:
         if self.type in ("power", "handle"):
             palm = 1000.0 * self.sdf(posed.palm_points)
             terms["pull"] = (palm.clamp(min=0.0) ** 2).sum(-1)
+        if self.envelop and 0 in self.fingers and len(self.fingers) > 1:
+            normals = self._normals(posed.pads[:, self.fingers])  # outward, object surface
+            others = normals[..., 1:, :].mean(-2)
+            others = others / (others.norm(dim=-1, keepdim=True) + 1e-9)
+            cos = (normals[..., 0, :] * others).sum(-1)
+            terms["oppose"] = (cos + OPPOSITION_COS).clamp(min=0.0) ** 2
         if self.table is not None:
             z = 1000.0 * (pts @ self.table[:3] + self.table[3] - radii) - 1.0  # 1 mm clearance
             terms["table"] = (z.clamp(max=0.0) ** 2).sum(-1)
@@ -197,8 +231,23 @@ class _Problem:
             centre = posed.pads[:, self.fingers].mean(-2)
             terms["site"] = (1000.0 * ((centre - self.site) @ self.axis)) ** 2
         terms["prior"] = ((q - self.prior) ** 2).sum(-1)
-        total = sum(_W[k] * v for k, v in terms.items())
+        total = sum((self.pull_w if k == "pull" else _W[k]) * v for k, v in terms.items())
         return total, terms
+
+
+def solid_hull(obj: Any) -> Any:
+    """The object with its cavity filled: a vessel's (bottom disc + wall ring) outer cylinder,
+    for grasps that wrap its outside (a thumb must not hook over the rim into it)."""
+    from dataclasses import replace
+
+    from v2p_envs.objects import Primitive
+
+    lo, hi = obj.bounding_box()
+    radius = float(min(hi[0] - lo[0], hi[1] - lo[1])) / 2.0
+    centre = (float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2, float(lo[2] + hi[2]) / 2)
+    solid = Primitive("cylinder", (radius, float(hi[2] - lo[2]) / 2.0), centre)
+    return replace(obj, name=f"{obj.name}_hull", primitives=(solid,), hollow=False,
+                   cavity_point=None)
 
 
 def synthesize_grasp(
@@ -213,6 +262,7 @@ def synthesize_grasp(
     world_from_object: np.ndarray | None = None,
     squeeze_m: float = 0.001,
     hand_shape: np.ndarray | None = None,
+    envelop: bool = False,
 ) -> Grasp:
     """Best of ``n_restarts`` optimised grasps of ``object_name`` with ``grasp_type``.
 
@@ -222,6 +272,9 @@ def synthesize_grasp(
     :param contact_fingers: fingers whose pads must touch (default :data:`GRASP_FINGERS`).
     :param world_from_object: 4x4 object pose; its world z = 0 plane becomes an obstacle.
     :param squeeze_m: target pad signed distance below the surface (m).
+    :param envelop: power grasps only: palm on the surface and the thumb opposing the fingers
+        (:data:`ENVELOP_PULL`, :data:`OPPOSITION_COS`); a hollow object is wrapped on the outside
+        (:func:`solid_hull`).
     """
     import torch
 
@@ -241,6 +294,9 @@ def synthesize_grasp(
         tf = np.asarray(world_from_object, float)
         table = np.r_[tf[2, :3], tf[2, 3]]  # world z of object-frame p: table[:3] @ p + table[3]
     geo, sdf, target = HandGeometry(hand_shape=hand_shape), ObjectSDF(obj), ObjectSDF(obj, parts)
+    if envelop and grasp_type == "power" and obj.hollow:  # wrap the outside, not the cavity
+        hull = ObjectSDF(solid_hull(obj))
+        sdf, target = hull, hull
     q0 = np.clip(0.5 * (SYNERGIES[grasp_type] + SYNERGIES["open"]), *HINGE_LIMITS.T)
     extent = 0.5 * np.abs(hi - lo) @ np.abs(a) + 0.01
     noms = _tilted_starts(geo, grasp_type, a, axis, site, extent, q0, table)
@@ -249,7 +305,8 @@ def synthesize_grasp(
     torch.set_num_threads(1)  # tiny ops: threading only adds overhead
     try:
         q, rotvec, pos, rot0, app = _starts(rng, n_restarts, q0, noms, grasp_type, axis)
-        prob = _Problem(geo, sdf, target, grasp_type, fingers, app, site, axis, table, squeeze_m)
+        prob = _Problem(geo, sdf, target, grasp_type, fingers, app, site, axis, table, squeeze_m,
+                        envelop)
         q, rotvec, pos, total = _optimise(prob, q, rotvec, pos, rot0, n_iters)
         best = int(np.argmin(total))
         with torch.no_grad():
@@ -332,7 +389,7 @@ def _optimise(prob: _Problem, q: Any, rotvec: Any, pos: Any, rot0: Any,
             q.copy_(torch.minimum(torch.maximum(q, lo), hi))
     with torch.no_grad():  # rank without the palm pull: it shapes the search, contacts decide
         total, terms = prob.energy(q, rotvec, pos, rot0)
-        total = total - _W["pull"] * terms.get("pull", 0.0)
+        total = total - prob.pull_w * terms.get("pull", 0.0)
     return q.detach(), rotvec.detach(), pos.detach(), total.numpy()
 
 
@@ -365,6 +422,7 @@ def synthesize_task_grasp(task_name: str, rng: np.random.Generator, **kwargs: An
     task = get_task(task_name)
     tf = task_object_pose(task.name)
     kwargs.setdefault("contact_fingers", _TASK_FINGERS.get(task.name))
+    kwargs.setdefault("envelop", task.name in _TASK_ENVELOP)
     approach = tf[:3, :3].T @ np.array(task.approach_dir)
     return synthesize_grasp(task.manipulated.object_name, task.grasp_type, rng, approach,
                             world_from_object=tf, **kwargs)  # type: ignore[arg-type]
