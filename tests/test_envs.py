@@ -373,3 +373,13 @@ def test_control_decimation_interpolates_the_reference():
         *_, term, trunc, info = env.step(env.reference_action())
     assert not term and info["error/wrist_pos"] < 0.01
     env.close()
+
+
+def test_evaluation_with_randomisation_differs_between_episodes():
+    from v2p_envs.envs.evaluate import evaluate_env
+
+    plain = evaluate_env("V2P/PlaceOrange-ArtiMano-v0", episodes=2)
+    assert plain.successes in (0, 2)  # deterministic: both episodes alike
+    noisy = evaluate_env("V2P/PlaceOrange-ArtiMano-v0", episodes=2, randomize=True)
+    assert noisy.e_t_m != plain.e_t_m
+    assert plain.reference_frames == load_reference("place_orange", "arti_mano").n_frames - 1

@@ -337,8 +337,10 @@ class TrackingCore:
         return self.cfg.curriculum.factor(self.total_steps)
 
     def reset(self, i: int, rng: np.random.Generator, eval_mode: bool,
-              ref: int | None = None, start: int | None = None) -> None:
-        """Reference-state initialisation of copy ``i`` (frame 0 and no DR in eval mode)."""
+              ref: int | None = None, start: int | None = None,
+              randomize: bool | None = None) -> None:
+        """Reference-state initialisation of copy ``i`` (frame 0 and no DR in eval mode;
+        ``randomize`` overrides the DR choice, e.g. to evaluate robustness from frame 0)."""
         bank = self.bank
         r = int(rng.integers(bank.n_refs)) if ref is None else int(ref)
         if not 0 <= r < bank.n_refs:
@@ -350,7 +352,8 @@ class TrackingCore:
         if not 0 <= start < last:
             raise ValueError(f"start frame {start} outside 0..{last - 1}")
         if self.params is not None:
-            rand = None if eval_mode else self.cfg.randomization
+            use = (not eval_mode) if randomize is None else bool(randomize)
+            rand = self.cfg.randomization if use else None
             apply_randomization({k: v[i] for k, v in self.params.items()}, self.model, rand,
                                 rng, self._rand_ids)
         ids = np.array([i])

@@ -24,8 +24,8 @@ class EvalRow:
     success_rate: float
     e_r_rad: float | None
     e_t_m: float | None
-    mean_frames: float
-    reference_frames: int
+    mean_frames: float  # steps run per episode
+    reference_frames: float  # steps of a full episode (mean over the episodes' references)
     fail_reasons: dict[str, int]
 
     def as_dict(self) -> dict[str, Any]:
@@ -41,8 +41,6 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
     import v2p_envs  # noqa: F401  (registers the ids)
 
     kwargs = dict(make_kwargs)
-    if not randomize:
-        kwargs.setdefault("randomization", None)
     if video:
         kwargs["render_mode"] = "rgb_array"
     env = gym.make(env_id, **kwargs)
@@ -50,10 +48,11 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
     residual = _is_residual(env)
     zero = np.zeros(env.action_space.shape, np.float32)
     frames_out: list[np.ndarray] = []
-    successes, frames, e_r, e_t = 0, [], [], []
+    successes, frames, e_r, e_t, lengths = 0, [], [], [], []
     reasons: dict[str, int] = {}
     for ep in range(episodes):
-        obs, info = env.reset(seed=seed + ep, options={"eval": True})
+        obs, info = env.reset(seed=seed + ep, options={"eval": True, "randomize": randomize})
+        lengths.append(int(base.core.bank.length[base.core.ref[0]]) - 1)
         rot, pos, n = [], [], 0
         while True:
             if policy is None:
@@ -76,13 +75,12 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
         if rot:
             e_r.append(float(np.mean(rot)))
             e_t.append(float(np.mean(pos)))
-    length = int(base.core.bank.length[0])
     env.close()
     if video and frames_out:
         _write_video(video, frames_out, base.metadata.get("render_fps", 30))
     return EvalRow(env_id, episodes, successes, successes / episodes,
                    float(np.mean(e_r)) if e_r else None, float(np.mean(e_t)) if e_t else None,
-                   float(np.mean(frames)), length, reasons)
+                   float(np.mean(frames)), float(np.mean(lengths)), reasons)
 
 
 def _is_residual(env: Any) -> bool:
@@ -124,5 +122,5 @@ def rows_to_markdown(rows: list[EvalRow]) -> str:
         et = "-" if r.e_t_m is None else f"{r.e_t_m:.4f}"
         why = ", ".join(f"{k} {v}" for k, v in sorted(r.fail_reasons.items())) or "-"
         lines.append(f"| {r.env_id} | {r.successes}/{r.episodes} | {r.success_rate:.0%} | {er} "
-                     f"| {et} | {r.mean_frames:.0f} / {r.reference_frames - 1} | {why} |")
+                     f"| {et} | {r.mean_frames:.0f} / {r.reference_frames:.0f} | {why} |")
     return head + "\n".join(lines) + "\n"

@@ -5,7 +5,8 @@ Evaluation thresholds (the public ManipTrans rule, as the project issue gives it
 ring 6, little 6 cm; mean level-1 keypoint error 7 cm, mean level-2 error 8 cm. Checks start after
 ``GRACE_STEPS`` steps of an episode (a reset state is not yet settled). During training every
 threshold is multiplied by a curriculum factor that falls linearly from ``start`` to 1 over
-``steps`` environment steps; evaluation always uses factor 1.
+``steps`` environment steps (counted over all copies of the environment object); evaluation
+always uses factor 1.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ OBJECT_ROT_THRESHOLD_RAD = float(np.deg2rad(30.0))
 
 @dataclass(frozen=True)
 class Curriculum:
-    """Threshold factor ``start`` -> 1 linearly over ``steps`` env steps (per env copy)."""
+    """Threshold factor ``start`` -> 1 linearly over ``steps`` env steps: all the steps the
+    environment object has taken (over every copy of a vector env)."""
 
     start: float = 2.0
     steps: int = 2_000_000

@@ -26,7 +26,7 @@ Reward: :mod:`v2p_envs.envs.rewards` (``info["reward/<term>"]`` for every term; 
 reward). Termination: :mod:`v2p_envs.envs.termination`; ``truncated`` at the end of the
 reference; ``info["success"]`` (and SB3's ``info["is_success"]``) on the last step of an episode.
 Reset options: ``eval`` (frame 0, no randomisation, evaluation thresholds), ``start_frame``,
-``reference`` (index, imitator stage).
+``reference`` (index, imitator stage), ``randomize`` (force domain randomisation on or off).
 """
 
 from __future__ import annotations
@@ -123,7 +123,8 @@ class TrackingEnv(gym.Env):
         options = dict(options or {})
         eval_mode = bool(options.pop("eval", self.eval_mode))
         self.core.reset(0, self.np_random, eval_mode, ref=options.pop("reference", None),
-                        start=options.pop("start_frame", None))
+                        start=options.pop("start_frame", None),
+                        randomize=options.pop("randomize", None))
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}")
         return self.core.observe()[0], _info(self.core, None, 0)

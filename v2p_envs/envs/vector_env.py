@@ -56,6 +56,7 @@ class TrackingVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}
         self._rngs = [np.random.default_rng(i) for i in range(self.num_envs)]
         self._base_action = np.zeros((self.num_envs, nu))
+        self._randomize: bool | None = None
 
     def _observe(self, state: dict[str, np.ndarray] | None = None) -> np.ndarray:
         obs = self.core.observe(state)
@@ -78,10 +79,13 @@ class TrackingVectorEnv(VectorEnv):
         options = dict(options or {})
         eval_mode = bool(options.pop("eval", self.eval_mode))
         ref, start = options.pop("reference", None), options.pop("start_frame", None)
+        randomize = options.pop("randomize", None)
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}")
+        self._randomize = randomize
         for i in range(self.num_envs):
-            self.core.reset(i, self._rngs[i], eval_mode, ref=ref, start=start)
+            self.core.reset(i, self._rngs[i], eval_mode, ref=ref, start=start,
+                            randomize=randomize)
         return self._observe(), {"frame": self.core.frame.copy(),
                                  "_frame": np.ones(self.num_envs, bool)}
 
@@ -104,7 +108,7 @@ class TrackingVectorEnv(VectorEnv):
             for i in np.flatnonzero(done):
                 final_obs[i] = obs[i].copy()
                 final_info[i] = _info(self.core, out, i)
-                self.core.reset(i, self._rngs[i], self.eval_mode)
+                self.core.reset(i, self._rngs[i], self.eval_mode, randomize=self._randomize)
             infos["final_obs"], infos["_final_obs"] = final_obs, done
             infos["final_info"], infos["_final_info"] = final_info, done
             obs = self._observe()
