@@ -65,7 +65,7 @@ def test_retarget_command_rejects_bad_keypoints(tmp_path, capsys):
 
 def test_main_job_runs_on_the_shipped_data(tmp_path, capsys):
     """The README's first command: pictures, hands table, retargeting of a shipped demo."""
-    assert main(["demo", "-o", str(tmp_path)]) == 0
+    assert main(["demo", "-o", str(tmp_path), "--train-steps", "0"]) == 0  # training: test_recipes
     assert (tmp_path / "render" / "hands_contact_sheet.png").is_file()
     assert (tmp_path / "render" / "tasks_contact_sheet.png").is_file()
     for hand in HAND_NAMES:

@@ -80,7 +80,11 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The README's main job on the shipped data: every hand and task to PNG, the hands table,
-    then a shipped GT task demo retargeted to every hand (RobotDemo + PNG strip each)."""
+    a shipped GT task demo retargeted to every hand (RobotDemo + PNG strip each), then a short
+    residual PPO run on one env with its evaluation table and learning curve (``recipes/demo.py``
+    in a child process; it needs the repository checkout, ``recipes/`` is not installed)."""
+    import subprocess
+
     from .paths import data_dir
 
     out = Path(args.output)
@@ -92,7 +96,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     demo = data_dir("trajectories") / args.task / "human_gt.npz"
     retarget = argparse.Namespace(demo=str(demo), hand=["all"], output=str(out / "retarget"),
                                   fps=30.0, scale=None, strip_frames=5, no_strip=False)
-    return cmd_retarget(retarget)
+    code = cmd_retarget(retarget)
+    if code or args.train_steps <= 0:
+        return code
+    script = Path(__file__).resolve().parents[1] / "recipes" / "demo.py"
+    if not script.is_file():
+        print(f"training part skipped: {script} not found (run v2p demo from a clone of the "
+              "repository; recipes/ is not part of the installed package)")
+        return 0
+    cmd = [sys.executable, str(script), "-o", str(out / "train"), "--env", args.env,
+           "--timesteps", str(args.train_steps)]
+    return subprocess.run(cmd, check=False).returncode
 
 
 def _load_human(path: Path, fps: float):
@@ -221,14 +235,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filmstrip", default=None, help="folder for a PNG filmstrip per task")
     p.set_defaults(func=cmd_synth)
 
-    p = sub.add_parser("demo", help="the main job: render everything, retarget a shipped demo")
+    p = sub.add_parser("demo", help="the main job: render everything, retarget a shipped demo, "
+                       "train, evaluate and plot a short residual PPO run")
     p.add_argument("-o", "--output", default="out/demo", help="output folder")
     p.add_argument("--task", default="place_orange", help="shipped task demo to retarget")
+    p.add_argument("--env", default="V2P/PlaceOrange-XHand-v0", help="env of the training run")
+    p.add_argument("--train-steps", type=int, default=30_720,
+                   help="env steps of the residual PPO run (0: skip training)")
     p.set_defaults(func=cmd_demo)
 
     from .cli_envs import add_parsers
 
     add_parsers(sub)  # build, replay, bench
+
+    from .refine.cli import add_parser as add_refine_parser
+
+    add_refine_parser(sub)  # refine
     return parser
 
 

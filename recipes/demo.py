@@ -1,0 +1,59 @@
+#!/usr/bin/env python
+"""The training half of ``v2p demo``: a short residual PPO run, its evaluation table and curve.
+
+    python recipes/demo.py -o out/demo/train [--env V2P/PlaceOrange-XHand-v0] [--timesteps 30000]
+
+Runs ``train.py`` (a fresh run in ``OUT/run``, replacing an old one), ``evaluate.py`` (frame-0
+episodes of the last policy and of the zero-residual replay: ``OUT/run/eval/eval.md``) and
+``plot.py`` (``OUT/curve.png``) in this process. The defaults fit in a few minutes on a laptop
+CPU; the run is far too short to beat the replay (recipes/README.md has the 30-minute benchmark).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import evaluate  # noqa: E402
+import plot  # noqa: E402
+import train  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("-o", "--output", default="out/demo/train", help="output folder")
+    p.add_argument("--env", default="V2P/PlaceOrange-XHand-v0")
+    p.add_argument("--timesteps", type=int, default=30_720)
+    p.add_argument("--n-envs", type=int, default=32)
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per row")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+
+    out = Path(args.output)
+    run = out / "run"
+    if run.exists():
+        shutil.rmtree(run)  # the demo always starts afresh
+    train_args = ["--env", args.env, "--timesteps", str(args.timesteps), "--n-envs",
+                  str(args.n_envs), "--out", str(run), "--print-every", "5"]
+    code = train.main(train_args + (["--no-progress"] if args.no_progress else []))
+    if code:
+        return code
+    code = evaluate.main([str(run / "model.zip"), "--episodes", str(args.episodes)])
+    if code:
+        return code
+    curve = out / "curve.png"
+    plot.plot_runs([str(run)], curve, title=f"{args.env}: residual PPO, {args.timesteps} env "
+                   "steps (demo)")
+    print(f"learning curve: {curve}\nevaluation table (last policy): {run / 'eval' / 'eval.md'}"
+          f"\nbest policy on the frame-0 evaluations during training: {run / 'best'} "
+          f"(python recipes/evaluate.py {run / 'best'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

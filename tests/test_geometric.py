@@ -1,0 +1,278 @@
+"""Tests for v2p_envs.refine (C1, the geometric refinement). Fast: short clips of shipped demos."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from v2p_envs import rotations
+from v2p_envs.demo import DemoValidationError, HumanDemo
+from v2p_envs.paths import data_dir
+from v2p_envs.refine import (
+    ContactRule,
+    GeometricConfig,
+    LossWeights,
+    contact_flags,
+    nearest_contact,
+    phi,
+    refine_geometric,
+)
+from v2p_envs.refine.model import HandObjectModel
+from v2p_envs.refine.report import relative_error
+from v2p_envs.refine.sdf import PrimitiveSDF
+from v2p_envs.refine.stages import HandState, apply_global, global_stage, local_bounds
+from v2p_envs.tasks import TASK_NAMES
+
+TRAJ = data_dir("trajectories")
+FAST = GeometricConfig(global_maxiter=200, local_maxiter=200)
+
+
+def _load(task: str, kind: str) -> HumanDemo:
+    return HumanDemo.load(TRAJ / task / f"human_{kind}.npz")
+
+
+def _clip(demo: HumanDemo, a: int, b: int) -> HumanDemo:
+    """Frames [a, b) of a demo."""
+    arrays = {}
+    for f in ("wrist_pos", "wrist_quat", "keypoints", "hand_pose", "object_pose",
+              "camera_extrinsics", "contact"):
+        value = getattr(demo, f)
+        arrays[f] = None if value is None else np.array(value[a:b])
+    return demo.replace(**arrays)
+
+
+@pytest.fixture(scope="module")
+def orange_gt() -> HumanDemo:
+    gt = _load("place_orange", "gt")
+    idx = np.flatnonzero(gt.contact.any(1))
+    return _clip(gt, int(idx[0]) - 10, int(idx[0]) + 30)  # 10 approach frames, 30 hold frames
+
+
+def test_phi_band() -> None:
+    import torch
+
+    w = LossWeights()
+    d = torch.tensor([-0.004, -0.003, 0.0, 0.001, 0.002])
+    out = phi(d, w).numpy()
+    assert out[1:4].tolist() == [0.0, 0.0, 0.0]  # inside [-d_pen, d_sep]: free
+    assert out[0] == pytest.approx(200 * 0.001**2)
+    assert out[4] == pytest.approx(10 * 0.001**2)
+
+
+def test_primitive_sdf_matches_objects() -> None:
+    import torch
+
+    from v2p_envs.objects import OBJECT_NAMES, get_object
+
+    rng = np.random.default_rng(0)
+    for name in OBJECT_NAMES:
+        obj = get_object(name)
+        lo, hi = obj.bounding_box()
+        pts = rng.uniform(lo - 0.02, hi + 0.02, (500, 3))
+        sdf = PrimitiveSDF(obj)
+        x = torch.as_tensor(pts)
+        np.testing.assert_allclose(sdf.full(x).numpy(), obj.signed_distance(pts), atol=1e-8)
+        np.testing.assert_allclose(sdf(x, sdf.nearest(x, 4)).numpy(), obj.signed_distance(pts),
+                                   atol=1e-8)
+
+
+def test_contact_rule_hysteresis_and_cleanup() -> None:
+    rule = ContactRule(on_m=0.004, off_m=0.010, median_frames=1)
+    d = np.full((40, 5), 0.05)
+    d[5:30, :2] = 0.002  # two fingers touch for 25 frames
+    d[12, :2] = 0.007  # between on and off: hysteresis keeps contact
+    d[20:22, :2] = 0.05  # a 2-frame dropout: filled
+    d[35:37, 2:4] = 0.0  # a 2-frame blip of two fingers: dropped (min_frames 4)
+    flags = contact_flags(d, rule)
+    assert flags[5:30, :2].all() and not flags[:5].any() and not flags[30:].any()
+    assert not flags[:, 2:].any()
+    single = np.full((40, 5), 0.05)
+    single[5:30, 0] = 0.0  # one finger only is not a grasp
+    assert not contact_flags(single, ContactRule()).any()
+
+
+def test_nearest_contact_propagation_rule() -> None:
+    frames = np.zeros(12, dtype=bool)
+    frames[[3, 4, 9]] = True
+    assert nearest_contact(frames).tolist() == [3, 3, 3, 3, 4, 4, 4, 9, 9, 9, 9, 9]
+    # a tie (frame 6: 2 from 4 and 3 from 9; frame 7 is 3 from 4 and 2 from 9) ...
+    frames = np.zeros(9, dtype=bool)
+    frames[[2, 6]] = True
+    assert nearest_contact(frames)[4] == 2  # ... goes to the earlier frame
+
+
+@pytest.mark.xfail(reason="target not met yet: GT moves ~1.4 mm in the hold and up to ~6 mm in "
+                   "approach frames (GT pads up to 1-3 mm off the surface and closing frames "
+                   "flagged as contact are pulled in)", strict=False)
+def test_gt_is_a_fixed_point(orange_gt: HumanDemo) -> None:
+    res = refine_geometric(orange_gt, FAST)
+    out = res.demo
+    wrist = np.linalg.norm(out.wrist_pos - orange_gt.wrist_pos, axis=-1)
+    kp = np.linalg.norm(out.keypoints - orange_gt.keypoints, axis=-1)
+    assert res.frames.sum() >= 25  # the hold is found
+    assert wrist.max() < 1e-3 and kp.mean() < 1e-3, (wrist.max(), kp.mean())
+    assert out.source == "refined" and out.history[-1]["stage"] == "refine_geometric"
+
+
+def test_global_offset_and_scale_recovered(orange_gt: HumanDemo) -> None:
+    """A depth scale about the camera centre and a small offset applied to the GT hand: the
+    global stage brings the hand back onto the object (relative error)."""
+    model = HandObjectModel(orange_gt)
+    state = HandState.of(orange_gt)
+    wrong = apply_global(state, np.array([1.08, 0.004, -0.003, 0.002, 0, 0, 0]),
+                         model.camera_centre)
+    idx = np.flatnonzero(orange_gt.contact.any(1))
+    x, info = global_stage(model, wrong, idx, orange_gt.contact[idx], FAST)
+    back = apply_global(wrong, x, model.camera_centre)
+    err = np.linalg.norm(back.wrist_pos - state.wrist_pos, axis=-1)[idx]
+    before = np.linalg.norm(wrong.wrist_pos - state.wrist_pos, axis=-1)[idx]
+    assert before.mean() > 0.03
+    assert err.mean() < 0.25 * before.mean() and err.mean() < 0.008, (err.mean(), x)
+    # (s alone is not identifiable on a 30-frame hold: s and dT along the ray trade off)
+    assert info["loss_final"] < info["loss_initial"]
+
+
+def test_bounds_and_propagation(orange_gt: HumanDemo) -> None:
+    rng = np.random.default_rng(1)
+    noisy = orange_gt.replace(wrist_pos=orange_gt.wrist_pos + rng.normal(0, 0.004, (40, 3)),
+                              contact=None)
+    cfg = FAST
+    res = refine_geometric(noisy, cfg)
+    info = res.info
+    x = np.array([info["global"]["scale"], *info["global"]["dT_m"], *info["global"]["dR_rad"]])
+    lo, hi = cfg.scale_bounds
+    assert lo <= x[0] <= hi
+    assert np.all(np.abs(x[1:4]) <= cfg.trans_bound_m + 1e-9)
+    assert np.all(np.abs(x[4:7]) <= cfg.rot_bound_rad + 1e-9)
+    # recover the per-frame increments relative to the globally aligned hand
+    model = HandObjectModel(noisy)
+    aligned = apply_global(HandState.of(noisy), x, model.camera_centre)
+    out = HandState.of(res.demo)
+    dt = out.wrist_pos - aligned.wrist_pos
+    dtheta = out.hand_pose - aligned.hand_pose
+    dr = rotations.matrix_to_axis_angle(np.einsum("tij,tkj->tik", out.wrist_rot,
+                                                  aligned.wrist_rot))
+    bound = local_bounds(cfg)
+    assert np.abs(dt).max() <= bound[-1] + 1e-9
+    assert np.abs(dtheta).max() <= cfg.pose_bound_rad + 1e-9
+    assert np.abs(dr).max() <= bound[45] + 1e-6
+    # non-contact frames carry exactly the increment of their nearest contact frame
+    nearest = nearest_contact(res.frames)
+    assert (~res.frames).any()
+    np.testing.assert_allclose(dt, dt[nearest], atol=1e-12)
+    np.testing.assert_allclose(dtheta, dtheta[nearest], atol=1e-12)
+    np.testing.assert_allclose(dr, dr[nearest], atol=1e-9)
+
+
+def test_ablation_skip_is_identity(orange_gt: HumanDemo) -> None:
+    res = refine_geometric(orange_gt, dataclasses.replace(FAST, stages=()))
+    np.testing.assert_array_equal(res.demo.keypoints, orange_gt.keypoints)
+    assert "skipped" in res.demo.history[-1]
+
+
+def test_bad_input_errors(orange_gt: HumanDemo) -> None:
+    with pytest.raises(ValueError, match="object"):
+        refine_geometric(orange_gt.replace(object_names=(), object_pose=None))
+    with pytest.raises(ValueError, match="hand_pose"):
+        refine_geometric(orange_gt.replace(hand_pose=None))
+    with pytest.raises(ValueError, match="manipulated object"):
+        plate = orange_gt.replace(object_names=("plate",),
+                                  object_pose=np.array(orange_gt.object_pose[:, 1:]))
+        refine_geometric(plate)
+    with pytest.raises(ValueError, match="object"):
+        refine_geometric(orange_gt.replace(task="", object_names=(), object_pose=None))
+    bad = np.array(orange_gt.wrist_pos)
+    bad[3, 1] = np.nan
+    with pytest.raises(DemoValidationError, match="finite"):
+        orange_gt.replace(wrist_pos=bad)  # NaN never reaches the optimiser
+    with pytest.raises(DemoValidationError, match="shape"):
+        orange_gt.replace(hand_pose=np.zeros((40, 16, 3)))
+    with pytest.raises(TypeError):
+        refine_geometric({"wrist_pos": bad})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="stages"):
+        GeometricConfig(stages=("physical",))
+
+
+def test_refinement_pulls_raw_onto_object() -> None:
+    """A short raw clip: penetration and relative error go down."""
+    raw, gt = _load("place_orange", "raw"), _load("place_orange", "gt")
+    idx = np.flatnonzero(gt.contact.any(1))
+    a, b = int(idx[0]) - 5, int(idx[0]) + 45
+    raw, gt = _clip(raw, a, b), _clip(gt, a, b)
+    res = refine_geometric(raw, FAST)
+    before, after = relative_error(raw, gt).mean(), relative_error(res.demo, gt).mean()
+    assert after < 0.5 * before, (before, after)
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_shipped_refined_matches_raw_file(task: str) -> None:
+    """The shipped refined demo records the hash of the shipped raw file it came from."""
+    from v2p_envs.refine.run import file_sha256, recorded_raw_sha
+
+    path = TRAJ / task / "human_refined.npz"
+    if not path.is_file():
+        pytest.skip("no shipped human_refined.npz")
+    assert recorded_raw_sha(path) == file_sha256(TRAJ / task / "human_raw.npz")
+    demo = HumanDemo.load(path)
+    assert demo.source == "refined" and demo.contact is not None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_shipped_refined_is_a_regeneration(task: str) -> None:
+    """Determinism: refining the shipped raw file again gives the shipped refined file."""
+    from v2p_envs.refine.run import file_sha256
+
+    shipped = HumanDemo.load(TRAJ / task / "human_refined.npz")
+    raw_path = TRAJ / task / "human_raw.npz"
+    again = refine_geometric(HumanDemo.load(raw_path), raw_file_sha256=file_sha256(raw_path))
+    for f in ("wrist_pos", "wrist_quat", "hand_pose", "keypoints", "contact"):
+        np.testing.assert_allclose(getattr(again.demo, f), getattr(shipped, f), atol=1e-9)
+
+
+def test_determinism_on_a_clip(orange_gt: HumanDemo) -> None:
+    rng = np.random.default_rng(2)
+    noisy = orange_gt.replace(wrist_pos=orange_gt.wrist_pos + rng.normal(0, 0.003, (40, 3)))
+    a, b = refine_geometric(noisy, FAST).demo, refine_geometric(noisy, FAST).demo
+    np.testing.assert_array_equal(a.keypoints, b.keypoints)
+    np.testing.assert_array_equal(a.contact, b.contact)
+
+
+def test_cli_refine_physical_needs_a_hand(capsys: pytest.CaptureFixture[str]) -> None:
+    from v2p_envs.cli import main
+
+    assert main(["refine", "--stage", "physical", "--task", "hammer"]) == 2
+    assert "--hand" in capsys.readouterr().err
+
+
+def test_cli_refine_physical_writes_a_c2_reference(tmp_path) -> None:
+    import shutil
+
+    from v2p_envs.cli import main
+    from v2p_envs.demo import RobotDemo
+    from v2p_envs.references import reference_path
+
+    (tmp_path / "place_orange").mkdir()
+    shutil.copy(reference_path("place_orange", "arti_mano"), tmp_path / "place_orange")
+    assert main(["refine", "--stage", "physical", "--task", "place_orange", "--hand",
+                 "arti_mano", "--from", str(tmp_path)]) == 0
+    out = RobotDemo.load(tmp_path / "place_orange" / "arti_mano_gt_c2.npz")
+    assert out.quality["physical"]["stable_fraction_after"] >= 0.9
+
+
+def test_cli_refine_writes_demo_and_report(tmp_path, orange_gt: HumanDemo) -> None:
+    from v2p_envs.cli import main
+
+    src = tmp_path / "src"
+    raw = _load("place_orange", "raw")
+    idx = np.flatnonzero(_load("place_orange", "gt").contact.any(1))
+    _clip(raw, int(idx[0]) - 5, int(idx[0]) + 25).save(src / "place_orange" / "human_raw.npz")
+    out = tmp_path / "out"
+    code = main(["refine", "--stage", "geometric", "--task", "place_orange", "--from", str(src),
+                 "-o", str(out), "--no-png"])
+    assert code == 0
+    demo = HumanDemo.load(out / "place_orange" / "human_refined.npz")
+    assert demo.history[-1]["raw_file_sha256"]
+    assert (out / "refine_report.json").is_file() and (out / "refine_report.md").is_file()

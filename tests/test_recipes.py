@@ -1,0 +1,255 @@
+"""The training recipes (recipes/): PPO extras, a short train -> resume -> evaluate -> plot run,
+the rl-zoo3 YAML and the demo's training part. Kept short: a few hundred env steps on 2 envs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch as th
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+ENV_ID = "V2P/PlaceOrange-XHand-v0"
+
+
+def _load(name: str):
+    """A recipes/ script as a module (recipes/ is not a package; the scripts import each other
+    by name, so their folder goes on sys.path as when they run)."""
+    if str(RECIPES) not in sys.path:
+        sys.path.insert(0, str(RECIPES))
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def extras():
+    return _load("sb3_extras")
+
+
+# ---------------------------------------------------------------- learning-rate schedule
+def test_adaptive_kl_rule(extras):
+    rule = extras.adaptive_kl_lr
+    assert rule(5e-4, 0.05, 0.008) == pytest.approx(5e-4 / 1.5)  # KL > 2 x threshold: down
+    assert rule(5e-4, 0.001, 0.008) == pytest.approx(5e-4 * 1.5)  # KL < threshold / 2: up
+    assert rule(5e-4, 0.008, 0.008) == 5e-4  # in between: unchanged
+    assert rule(1e-6, 1.0, 0.008, min_lr=1e-6) == 1e-6  # clamped
+    assert rule(1e-2, 0.0, 0.008, max_lr=1e-2) == 1e-2
+
+
+def _fake_model(lr: float, kl: float | None, steps: int):
+    values = {} if kl is None else {"train/approx_kl": kl}
+    return SimpleNamespace(learning_rate=lr, lr_schedule=None, num_timesteps=steps, n_steps=32,
+                           n_envs=2, logger=SimpleNamespace(name_to_value=values))
+
+
+def test_lr_callback_follows_the_kl(extras):
+    cb = extras.LearningRateCallback("adaptive", learning_rate=5e-4, kl_threshold=0.008)
+    cb.model = _fake_model(5e-4, kl=0.1, steps=640)
+    cb._on_rollout_end()
+    assert cb.model.learning_rate == pytest.approx(5e-4 / 1.5)
+    assert cb.model.lr_schedule(1.0) == pytest.approx(5e-4 / 1.5)  # what PPO.train() reads
+    cb.model.logger.name_to_value["train/approx_kl"] = 1e-4
+    cb._on_rollout_end()
+    assert cb.model.learning_rate == pytest.approx(5e-4)
+    cb.model.logger.name_to_value.clear()  # no update yet: unchanged
+    cb._on_rollout_end()
+    assert cb.model.learning_rate == pytest.approx(5e-4)
+
+
+def test_lr_warmup_ramp_then_kl_rule(extras):
+    cb = extras.LearningRateCallback("warmup", learning_rate=5e-4, warmup_steps=640)
+    cb.model = _fake_model(0.0, kl=None, steps=0)
+    cb._on_training_start()
+    assert cb.model.learning_rate == pytest.approx(5e-4 * 64 / 640)  # one batch of 32 x 2
+    cb.model.num_timesteps = 320
+    cb.model.logger.name_to_value["train/approx_kl"] = 1e-5  # low KL: the ramp, no more
+    cb._on_rollout_end()
+    assert cb.model.learning_rate == pytest.approx(5e-4 * 320 / 640)
+    cb.model.num_timesteps = 384
+    cb.model.logger.name_to_value["train/approx_kl"] = 0.1  # high KL: the ramp / 1.5
+    cb._on_rollout_end()
+    assert cb.model.learning_rate == pytest.approx(5e-4 * 384 / 640 / 1.5)
+    cb.model.num_timesteps = 6400  # after the warm-up: the KL rule alone
+    cb.model.logger.name_to_value["train/approx_kl"] = 1e-5
+    before = cb.model.learning_rate
+    cb._on_rollout_end()
+    assert cb.model.learning_rate == pytest.approx(before * 1.5)
+
+
+# ---------------------------------------------------------------- bounds loss
+def test_bounds_loss_zero_inside_positive_outside(extras):
+    inside = th.tensor([[0.0, 1.0, -1.1], [0.5, -0.3, 1.1]])
+    assert extras.bounds_loss(inside).item() == 0.0
+    outside = th.tensor([[1.3, 0.0, 0.0], [0.0, -1.6, 0.0]])
+    expected = ((1.3 - 1.1) ** 2 + (1.6 - 1.1) ** 2) / 2  # sum over dims, mean over batch
+    assert extras.bounds_loss(outside).item() == pytest.approx(expected)
+
+
+def test_bounds_loss_hook_adds_its_gradient(extras):
+    """Inside the hook, SB3's step order (evaluate_actions -> zero_grad -> backward) gives the
+    gradient of loss + coef * bounds_loss; outside it the policy is untouched."""
+    import gymnasium as gym
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    th.manual_seed(0)
+    obs_space = gym.spaces.Box(-1, 1, (4,), np.float32)
+    act_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    policy = ActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[8])
+    with th.no_grad():
+        policy.action_net.bias.fill_(2.0)  # means far outside the bounds
+    obs, act = th.randn(16, 4), th.rand(16, 3) * 2 - 1
+    coef = 0.5
+
+    def ppo_like_loss():
+        values, log_prob, _ = policy.evaluate_actions(obs, act)
+        return values.mean() - log_prob.mean()
+
+    with extras.bounds_loss_hook(policy, coef) as recorded:
+        loss = ppo_like_loss()
+        policy.optimizer.zero_grad()
+        loss.backward()
+    hooked = [p.grad.clone() for p in policy.parameters()]
+    assert len(recorded) == 1 and recorded[0] > 0
+    assert "zero_grad" not in vars(policy.optimizer)  # restored
+
+    policy.optimizer.zero_grad()
+    latent_pi, _ = policy.mlp_extractor(policy.extract_features(obs, policy.pi_features_extractor))
+    mean = policy.action_net(latent_pi)
+    (ppo_like_loss() + coef * extras.bounds_loss(mean)).backward()
+    for a, b in zip(hooked, policy.parameters(), strict=True):
+        assert th.allclose(a, b.grad, atol=1e-6)
+
+
+# ---------------------------------------------------------------- rl-zoo3 YAML
+def test_ppo_yml_matches_train_and_covers_every_id():
+    import yaml
+
+    from v2p_envs.envs.registration import env_table
+
+    train = _load("train")
+    conf = yaml.safe_load((RECIPES / "ppo.yml").read_text())
+    for env_id, spec in env_table().items():
+        hp = conf[env_id]
+        for key in ("gamma", "gae_lambda", "clip_range", "learning_rate", "n_steps", "n_epochs",
+                    "max_grad_norm", "vf_coef"):
+            assert hp[key] == train.PAPER[key], (env_id, key)
+        assert hp["batch_size"] == min(train.PAPER["batch_size"], hp["n_steps"] * hp["n_envs"])
+        lr_cb = hp["callback"][0]["recipes.sb3_extras.LearningRateCallback"]
+        assert lr_cb["kl_threshold"] == train.PAPER["kl_threshold"]
+        residual = spec["stage"] == "residual"
+        assert lr_cb["schedule"] == ("warmup" if residual else "adaptive")
+        log_std = train.RESIDUAL_LOG_STD_INIT if residual else train.IMITATOR_LOG_STD_INIT
+        assert f"log_std_init={log_std}" in hp["policy_kwargs"]
+        assert "[256, 512, 128, 64]" in hp["policy_kwargs"] and "nn.ELU" in hp["policy_kwargs"]
+
+
+# ---------------------------------------------------------------- train / resume / evaluate
+def test_train_resume_evaluate_plot(tmp_path, capsys):
+    train, evaluate, plot = _load("train"), _load("evaluate"), _load("plot")
+    run = tmp_path / "run"
+    common = ["--no-progress", "--print-every", "0", "--checkpoint-every", "3", "--eval-every",
+              "3"]
+    assert train.main(["--env", ENV_ID, "--timesteps", "384", "--n-envs", "2", "--out", str(run),
+                       "--seed", "3", *common]) == 0
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "curve.csv"):
+        assert (run / name).is_file(), name
+    config = json.loads((run / "config.json").read_text())
+    ppo = config["ppo"]
+    assert (ppo["gamma"], ppo["gae_lambda"], ppo["clip_range"], ppo["n_epochs"]) == (
+        0.99, 0.95, 0.2, 5)
+    assert ppo["batch_size"] == 64 and any("capped" in n for n in config["notes"])
+    assert ppo["policy_kwargs"]["log_std_init"] < -1  # residual: starts near the base
+    assert config["lr_schedule"]["schedule"] == "warmup"
+    assert config["num_timesteps"] == 384 and config["sessions"][0]["status"] == "finished"
+    assert list((run / "checkpoints").glob("step_*.zip"))
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "best.json"):
+        assert (run / "best" / name).is_file(), name
+    evals = (run / "eval_curve.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in evals[1:]] == [0, 192, 384]
+
+    # a second run into the same folder without --resume is refused
+    with pytest.raises(SystemExit):
+        train.main(["--env", ENV_ID, "--out", str(run), *common])
+
+    from stable_baselines3 import PPO
+
+    assert train.main(["--out", str(run), "--resume", "--timesteps", "640", *common]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["num_timesteps"] == 640 and len(config["sessions"]) == 2
+    assert PPO.load(run / "model.zip", device="cpu").num_timesteps == 640  # plain SB3 loads it
+    rows = (run / "curve.csv").read_text().strip().splitlines()
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    assert steps == sorted(steps) and steps[-1] == 640 and len(steps) == 640 // 64
+
+    out = tmp_path / "eval"
+    assert evaluate.main([str(run), "--episodes", "2", "--out", str(out)]) == 0
+    result = json.loads((out / "eval.json").read_text())
+    assert result["env_id"] == ENV_ID
+    assert [r["policy"] for r in result["rows"]] == ["trained", "zero-residual replay"]
+    for row in result["rows"]:
+        assert row["episodes"] == 2 and 0 <= row["successes"] <= 2
+        assert row["e_t_m"] is not None and row["e_r_rad"] is not None
+    assert "| trained |" in (out / "eval.md").read_text()
+    assert (out / "eval.csv").read_text().startswith("policy,env_id,")
+
+    # the zero-initialised residual: the first frame-0 evaluation is the replay itself
+    first = dict(zip(evals[0].split(","), evals[1].split(","), strict=True))
+    replay = result["rows"][1]
+    assert int(first["successes"]) == replay["successes"] // 2
+    assert float(first["e_t_m"]) == pytest.approx(replay["e_t_m"])
+    assert float(first["mean_frames"]) == replay["mean_frames"]
+    assert evaluate.main([str(run / "best"), "--episodes", "1", "--no-replay",
+                          "--out", str(tmp_path / "eval_best")]) == 0
+
+    png = plot.plot_runs([str(run)], tmp_path / "curve.png")
+    assert png.stat().st_size > 10_000
+    capsys.readouterr()
+
+
+def test_interrupt_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
+    """Ctrl-C during learn(): model.zip, vecnormalize.pkl and the config are still written."""
+    train = _load("train")
+    extras = _load("sb3_extras")
+    calls = {"n": 0}
+
+    def interrupt(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(extras.CurveCallback, "_on_rollout_start", interrupt)
+    run = tmp_path / "run"
+    code = train.main(["--env", ENV_ID, "--timesteps", "6400", "--n-envs", "2", "--out",
+                       str(run), "--no-progress", "--print-every", "0", "--eval-every", "0"])
+    assert code == 130
+    config = json.loads((run / "config.json").read_text())
+    assert config["sessions"][-1]["status"] == "interrupted"
+    assert 0 < config["num_timesteps"] < 6400
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    assert PPO.load(run / "model.zip", device="cpu").num_timesteps == config["num_timesteps"]
+    with open(run / "vecnormalize.pkl", "rb") as fh:
+        import pickle
+
+        assert isinstance(pickle.load(fh), VecNormalize)
+
+
+def test_demo_training_part(tmp_path, capsys):
+    demo = _load("demo")
+    out = tmp_path / "train"
+    assert demo.main(["-o", str(out), "--timesteps", "256", "--n-envs", "2", "--episodes", "1",
+                      "--no-progress"]) == 0
+    assert (out / "curve.png").is_file()
+    assert (out / "run" / "eval" / "eval.md").is_file()
+    assert "zero-residual replay" in capsys.readouterr().out

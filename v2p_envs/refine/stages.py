@@ -1,0 +1,389 @@
+"""The two optimisation stages of C1 (:mod:`v2p_envs.refine.geometric` describes the method).
+
+Both stages are single scipy L-BFGS-B problems whose objective and gradient come from torch
+autograd (float64) over all contact frames at once: the global stage has 7 variables, the local
+stage 51 per contact frame. Variables are optimised in units of their bounds (``z = x / bound``,
+so every box is [-1, 1]), which only conditions the problem: objective and bounds are unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from v2p_envs import rotations
+from v2p_envs.demo import HumanDemo
+from v2p_envs.refine.config import GeometricConfig
+from v2p_envs.refine.contact import prealign_scale
+from v2p_envs.refine.loss import LossWeights, contact_loss, penetration_cost
+from v2p_envs.refine.model import HandObjectModel
+
+
+def _torch() -> Any:
+    import torch
+
+    return torch
+
+
+@dataclass
+class HandState:
+    """A hand trajectory: MANO θ (T, 15, 3), wrist rotation (T, 3, 3), wrist position (T, 3)."""
+
+    hand_pose: np.ndarray
+    wrist_rot: np.ndarray
+    wrist_pos: np.ndarray
+
+    @classmethod
+    def of(cls, demo: HumanDemo) -> HandState:
+        rot = np.asarray(rotations.quat_to_matrix(np.array(demo.wrist_quat)))
+        return cls(np.array(demo.hand_pose), rot, np.array(demo.wrist_pos))
+
+    def tensors(self, frames: Any = None) -> tuple[Any, Any, Any]:
+        torch = _torch()
+        sel = slice(None) if frames is None else frames
+        return (torch.as_tensor(self.hand_pose[sel]), torch.as_tensor(self.wrist_rot[sel]),
+                torch.as_tensor(self.wrist_pos[sel]))
+
+
+def apply_global(state: HandState, x: np.ndarray, centre: np.ndarray) -> HandState:
+    """The global transform x = [s, dT (3), dR (3)]: wrist ``C + s (w - C) + dT`` about the
+    per-frame pivots ``centre`` (T, 3), orientation ``exp(dR) R``, finger pose unchanged."""
+    rot = np.asarray(rotations.axis_angle_to_matrix(np.asarray(x[4:7], float)))
+    pos = centre + x[0] * (state.wrist_pos - centre) + x[1:4]
+    return HandState(state.hand_pose.copy(), np.einsum("ij,tjk->tik", rot, state.wrist_rot), pos)
+
+
+def apply_local(state: HandState, delta: np.ndarray) -> HandState:
+    """Per-frame increments delta (T, 51) = [dθ (45), dr (3), dt (3)]: θ + dθ, exp(dr) R, w + dt."""
+    rot = np.asarray(rotations.axis_angle_to_matrix(delta[:, 45:48]))
+    theta = state.hand_pose + delta[:, :45].reshape(-1, 15, 3)
+    return HandState(theta, np.einsum("tij,tjk->tik", rot, state.wrist_rot),
+                     state.wrist_pos + delta[:, 48:])
+
+
+def local_bounds(cfg: GeometricConfig) -> np.ndarray:
+    """Per-variable bound (51,) of the local stage: finger pose, root orientation, translation."""
+    r = cfg.search_factor
+    return np.r_[np.full(45, cfg.pose_bound_rad), np.full(3, r * cfg.rot_bound_rad),
+                 np.full(3, r * cfg.trans_bound_m)]
+
+
+class _Active:
+    """Active collision points (flat (frame row, point id) pairs: those within ``margin`` of the
+    object) and each point's and pad's SDF candidates, chosen at a starting configuration."""
+
+    def __init__(self, model: HandObjectModel, frames: Any, pads: Any, points: Any,
+                 margin: float, k: int) -> None:
+        torch = _torch()
+        with torch.no_grad():
+            clear = model.signed_distance(points, frames) - model.radii
+        self.fi, self.si = torch.nonzero(clear < margin, as_tuple=True)
+        self.n = int(self.fi.numel())
+        self.frames = frames
+        self.pad_cand = model.sdf.nearest(model.to_object(pads, frames), k)
+        self.point_cand = model.sdf.nearest(self._local(model, points[self.fi, self.si]), k)
+
+    def _local(self, model: HandObjectModel, pts: Any) -> Any:
+        f = self.frames[self.fi]
+        x = pts - model.obj_pos[f]
+        rot = model.obj_rot[f]  # local_j = sum_i x_i R_ij
+        return x[:, 0:1] * rot[:, 0] + x[:, 1:2] * rot[:, 1] + x[:, 2:3] * rot[:, 2]
+
+    def losses(self, model: HandObjectModel, pads: Any, points: Any, contact: Any,
+               point_w: Any, finger_w: Any, w: LossWeights) -> Any:
+        """Per-frame contact loss (F,): pads (F, 5, 3), the active points (A, 3)."""
+        torch = _torch()
+        pad_d = model.sdf(model.to_object(pads, self.frames), self.pad_cand)
+        zeros = torch.zeros(pad_d.shape[:1] + (1,), dtype=pad_d.dtype)
+        per = contact_loss(pad_d, contact, zeros, zeros, finger_w, w)
+        if self.n:
+            clear = model.sdf(self._local(model, points), self.point_cand) - model.radii[self.si]
+            per = per.index_add(0, self.fi, point_w[self.si] * penetration_cost(clear, w))
+        return per
+
+
+def _exact_losses(model: HandObjectModel, frames: Any, pads: Any, points: Any, contact: Any,
+                  point_w: Any, finger_w: Any, w: LossWeights) -> np.ndarray:
+    """Per-frame contact loss (F,) with every collision point (F, S, 3) and every primitive."""
+    torch = _torch()
+    with torch.no_grad():
+        pad_d = model.signed_distance(pads, frames)
+        pt_d = model.signed_distance(points, frames) - model.radii
+        return contact_loss(pad_d, contact, pt_d, point_w, finger_w, w).numpy()
+
+
+def _minimize(fun: Any, z0: np.ndarray, maxiter: int, tol: float) -> Any:
+    """L-BFGS-B on [-1, 1]^n with torch gradients of ``fun(z)``."""
+    torch = _torch()
+
+    def f(z: np.ndarray) -> tuple[float, np.ndarray]:
+        zt = torch.tensor(z, dtype=torch.float64, requires_grad=True)
+        loss = fun(zt)
+        (grad,) = torch.autograd.grad(loss, zt)
+        return float(loss.detach()), grad.numpy()
+
+    return minimize(f, z0, jac=True, method="L-BFGS-B", bounds=[(-1.0, 1.0)] * len(z0),
+                    options={"maxiter": maxiter, "ftol": tol, "gtol": tol})
+
+
+def _rounds(fun_of: Any, exact: Any, start: Any, z: np.ndarray, maxiter: int, tol: float,
+            max_rounds: int, info: dict[str, Any]) -> np.ndarray:
+    """Solve with an active set built at ``start(z)``; rebuild and re-solve until the active
+    loss equals the exact loss (or ``max_rounds``). Fills ``info``."""
+    for _ in range(max_rounds):
+        active = start(z)
+        res = _minimize(fun_of(active), z, maxiter, tol)
+        z = res.x
+        info["rounds"] = info.get("rounds", 0) + 1
+        info["iterations"] = info.get("iterations", 0) + int(res.nit)
+        info["evaluations"] = info.get("evaluations", 0) + int(res.nfev)
+        info["message"] = str(res.message)
+        info["active_points"] = active.n
+        final = exact(z)
+        if abs(final - float(res.fun)) <= 1e-6 * max(1.0, final):
+            break
+    info["loss_final"] = final
+    return z
+
+
+# --------------------------------------------------------------------------- contact helpers
+
+
+def pad_distances(model: HandObjectModel, state: HandState) -> np.ndarray:
+    """Pad signed distances (T, 5) of a hand trajectory to the object (metres)."""
+    torch = _torch()
+    with torch.no_grad():
+        pads, _ = model.all_points(model.frames(*state.tensors()))
+        return model.signed_distance(pads, torch.arange(model.n_frames)).numpy()
+
+
+def prealign(model: HandObjectModel, state: HandState, cfg: GeometricConfig
+             ) -> tuple[float, dict[str, Any]]:
+    """Contact-free depth pre-alignment (see :mod:`v2p_envs.refine.contact`): the scale about
+    the camera centres on the grid ``scale_bounds`` / ``prealign_step``."""
+    torch = _torch()
+    with torch.no_grad():
+        pads, _ = model.all_points(model.frames(*state.tensors()))
+        wrist = torch.as_tensor(state.wrist_pos)
+        centre = torch.as_tensor(model.camera_centre)
+        frames = torch.arange(model.n_frames)
+        local0 = model.to_object(pads, frames)
+        move = torch.einsum("fi,fij->fj", wrist - centre, model.obj_rot)[:, None]
+
+        def at(s: float) -> np.ndarray:  # the pads move rigidly with the scaled wrist
+            return model.sdf.full(local0 + (s - 1.0) * move).numpy()
+
+        lo, hi = cfg.scale_bounds
+        scales = np.round(np.arange(lo, hi + 1e-9, cfg.prealign_step), 6)
+        s0, counts = prealign_scale(at, scales, cfg.prealign_band_m)
+    order = np.r_[np.flatnonzero(scales == s0), np.argsort(-counts, kind="stable")]
+    return s0, {"scale": s0, "pads_in_band": int(counts.max()),
+                "pads_in_band_at_scale_1": int(counts[np.argmin(np.abs(scales - 1.0))]),
+                "ranked_scales": [float(v) for v in scales[order[:40]]]}
+
+
+# --------------------------------------------------------------------------- the problems
+
+
+class _Problem:
+    """Posed hand points of contact frames ``frame_idx`` (F,) under global parameters
+    x = [s, dT, dR] and per-frame increments delta (F, 51), torch-differentiable:
+    ``w = C + s (w0 - C) + dT + dt``, ``R = exp(dr) exp(dR) R0``, ``θ = θ0 + dθ``."""
+
+    def __init__(self, model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
+                 contact: np.ndarray, cfg: GeometricConfig) -> None:
+        torch = _torch()
+        self.model, self.cfg, self.w = model, cfg, cfg.weights
+        self.n = n = len(frame_idx)
+        self.frames = torch.as_tensor(frame_idx)
+        self.theta, self.rot, self.pos = state.tensors(self.frames)
+        self.centre = torch.as_tensor(model.camera_centre[frame_idx])
+        self.contact = torch.as_tensor(contact, dtype=torch.float64)
+        self.finger_w = torch.as_tensor(self.w.finger_weights, dtype=torch.float64)
+        self.point_w = model.point_weights(self.w.finger_weights)
+        self.pad_rows = torch.arange(n)[:, None].expand(n, 5)
+        self.pad_ids = model.pad_ids[None].expand(n, 5)
+        ext = model.demo.camera_extrinsics
+        self.cam_rot = None if ext is None else torch.as_tensor(np.array(ext[frame_idx, :3, :3]))
+        self.uv0 = None if ext is None else self._project(self.pos)
+
+    def posed(self, x: Any, d: Any, active: _Active | None = None) -> tuple[Any, Any, Any]:
+        """(pads (F, 5, 3), points (all (F, S, 3) or the active (A, 3)), keypoints (F, 21, 3));
+        ``x`` (7,) or None (identity), ``d`` (F, 51) or None (zero)."""
+        theta, rot, pos = self.theta, self.rot, self.pos
+        if x is not None:
+            pos = self.centre + x[0] * (pos - self.centre) + x[1:4]
+            rot = rotations.axis_angle_to_matrix(x[4:7]) @ rot
+        if d is not None:
+            theta = theta + d[:, :45].reshape(self.n, 15, 3)
+            rot = rotations.axis_angle_to_matrix(d[:, 45:48]) @ rot
+            pos = pos + d[:, 48:]
+        fr = self.model.frames(theta, rot, pos)
+        if active is None:
+            pads, pts = self.model.all_points(fr)
+        else:
+            pads = self.model.points(fr, self.pad_rows, self.pad_ids)
+            pts = self.model.points(fr, active.fi, active.si)
+        return pads, pts, fr.keypoints
+
+    def contact_loss(self, pads: Any, pts: Any, active: _Active | None) -> Any:
+        """Sum of the per-frame contact losses: exact (no grad) without ``active``."""
+        if active is None:
+            per = _exact_losses(self.model, self.frames, pads, pts, self.contact, self.point_w,
+                                self.finger_w, self.w)
+            return float(per.sum())
+        return active.losses(self.model, pads, pts, self.contact, self.point_w, self.finger_w,
+                             self.w).sum()
+
+    def active(self, x: Any, d: Any) -> _Active:
+        torch = _torch()
+        with torch.no_grad():
+            pads, pts, _ = self.posed(x, d)
+        return _Active(self.model, self.frames, pads, pts, self.cfg.active_margin_m,
+                       self.cfg.candidates)
+
+    def global_reg(self, x: Any) -> Any:
+        """The paper's ``w_reg (|dT|^2 + |dR|^2 + (s - 1)^2)`` plus, with ``w_proj`` and known
+        extrinsics, the image-consistency prior on the wrist (see :class:`GeometricConfig`)."""
+        out = self.cfg.w_reg * ((x[1:4] ** 2).sum() + (x[4:7] ** 2).sum() + (x[0] - 1.0) ** 2)
+        if self.cfg.w_proj > 0 and self.cam_rot is not None:
+            wrist = self.centre + x[0] * (self.pos - self.centre) + x[1:4]
+            out = out + self.cfg.w_proj * ((self._project(wrist) - self.uv0) ** 2).sum()
+        return out
+
+    def _project(self, p: Any) -> Any:
+        """Normalised image coordinates (F, 2) of world points (F, 3)."""
+        q = _torch().einsum("fji,fj->fi", self.cam_rot, p - self.centre)
+        return q[:, :2] / q[:, 2:]
+
+    def smoothness(self, kp: Any) -> Any:
+        """``L_s``: squared second differences of the keypoints in the object frame over
+        consecutive contact frames (metres^2)."""
+        torch = _torch()
+        idx = self.frames.numpy()
+        mid = np.flatnonzero((idx[1:-1] - idx[:-2] == 1) & (idx[2:] - idx[1:-1] == 1)) + 1
+        if len(mid) == 0:
+            return kp.new_zeros(())
+        local = self.model.to_object(kp, self.frames)
+        m = torch.as_tensor(mid)
+        acc = local[m + 1] - 2.0 * local[m] + local[m - 1]
+        return (acc * acc).sum()
+
+
+def _global_scaling(cfg: GeometricConfig) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = cfg.scale_bounds
+    mid = np.array([(lo + hi) / 2, 0, 0, 0, 0, 0, 0])
+    half = np.r_[(hi - lo) / 2, np.full(3, cfg.trans_bound_m), np.full(3, cfg.rot_bound_rad)]
+    return mid, half
+
+
+# --------------------------------------------------------------------------- global stage
+
+
+def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
+                 contact: np.ndarray, cfg: GeometricConfig, x0: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Stage 1 on contact frames ``frame_idx`` (F,) with flags ``contact`` (F, 5): returns
+    x = [s, dT (3), dR (3)] and a summary (losses, iterations, rounds).
+
+    With ``cfg.global_slack`` the contact loss of each frame is evaluated after that frame's own
+    best local increment (bounded as in the local stage, regularised with ``w_reg``, solved
+    jointly with x and then discarded): a rigid hand with noisy finger articulation penetrates
+    the object at the right alignment, and the asymmetric penalty (200 vs 10) would otherwise
+    pull the whole trajectory away from the object. ``cfg.global_stride`` subsamples the
+    contact frames of this stage (x has 7 degrees of freedom; every frame is not needed).
+    """
+    torch = _torch()
+    sel = np.arange(0, len(frame_idx), max(1, cfg.global_stride))
+    prob = _Problem(model, state, frame_idx[sel], contact[sel], cfg)
+    n = prob.n
+    mid, half = _global_scaling(cfg)
+    mid_t, half_t = torch.as_tensor(mid), torch.as_tensor(half)
+    bound_t = torch.as_tensor(local_bounds(cfg))
+    slack = cfg.global_slack
+    x = np.array([1.0, 0, 0, 0, 0, 0, 0]) if x0 is None else np.array(x0, float)
+    z = np.clip((x - mid) / half, -1.0, 1.0)
+    if slack:
+        z = np.r_[z, np.zeros(n * 51)]
+
+    def split(zt: Any) -> tuple[Any, Any]:
+        xt = mid_t + half_t * zt[:7]
+        return xt, (zt[7:].reshape(n, 51) * bound_t if slack else None)
+
+    def prior(xt: Any, d: Any) -> Any:
+        out = prob.global_reg(xt)
+        return out + cfg.w_reg * (d * d).sum() if d is not None else out
+
+    def exact(zv: np.ndarray) -> float:
+        with torch.no_grad():
+            xt, d = split(torch.as_tensor(zv))
+            pads, pts, _ = prob.posed(xt, d)
+            return prob.contact_loss(pads, pts, None) + float(prior(xt, d))
+
+    def start(zv: np.ndarray) -> _Active:
+        return prob.active(*split(torch.as_tensor(zv)))
+
+    def fun_of(active: _Active) -> Any:
+        def fun(zt: Any) -> Any:
+            xt, d = split(zt)
+            pads, pts, _ = prob.posed(xt, d, active)
+            return prob.contact_loss(pads, pts, active) + prior(xt, d)
+
+        return fun
+
+    info: dict[str, Any] = {"frames": int(len(frame_idx)), "frames_used": n, "slack": slack,
+                            "loss_initial": exact(z)}
+    z = _rounds(fun_of, exact, start, z, cfg.global_maxiter, cfg.global_tol, cfg.max_rounds,
+                info)
+    return mid + half * z[:7], info
+
+
+# --------------------------------------------------------------------------- local stage
+
+
+def local_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
+                contact: np.ndarray, cfg: GeometricConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """Stage 2 on contact frames ``frame_idx`` (F,): increments (F, 51) and a summary."""
+    torch = _torch()
+    prob = _Problem(model, state, frame_idx, contact, cfg)
+    n = prob.n
+    bound = local_bounds(cfg)
+    bound_t = torch.as_tensor(bound)
+
+    def objective(zt: Any, active: _Active | None) -> tuple[Any, Any]:
+        d = zt.reshape(n, 51) * bound_t
+        pads, pts, kp = prob.posed(None, d, active)
+        extra = cfg.w_reg * (d * d).sum() + cfg.w_sm * prob.smoothness(kp)
+        return prob.contact_loss(pads, pts, active), extra
+
+    def exact_parts(zv: np.ndarray) -> tuple[float, float]:
+        with torch.no_grad():
+            contact_part, extra = objective(torch.as_tensor(zv), None)
+            return contact_part + float(extra), contact_part
+
+    def start(zv: np.ndarray) -> _Active:
+        return prob.active(None, torch.as_tensor(zv).reshape(n, 51) * bound_t)
+
+    def fun_of(active: _Active) -> Any:
+        def fun(zt: Any) -> Any:
+            contact_part, extra = objective(zt, active)
+            return contact_part + extra
+
+        return fun
+
+    z = np.zeros(n * 51)
+    loss0, contact0 = exact_parts(z)
+    info: dict[str, Any] = {"frames": n, "variables": n * 51, "loss_initial": loss0,
+                            "contact_loss_initial": contact0}
+    z = _rounds(fun_of, lambda zv: exact_parts(zv)[0], start, z, cfg.local_maxiter,
+                cfg.local_tol, cfg.max_rounds, info)
+    delta = z.reshape(n, 51) * bound
+    info["contact_loss_final"] = exact_parts(z)[1]
+    info["max_abs"] = {"finger_rad": float(np.abs(delta[:, :45]).max(initial=0)),
+                       "root_rad": float(np.abs(delta[:, 45:48]).max(initial=0)),
+                       "trans_m": float(np.abs(delta[:, 48:]).max(initial=0))}
+    info["at_bound_fraction"] = float((np.abs(z) >= 1 - 1e-9).mean())
+    return delta, info
