@@ -68,30 +68,30 @@ def raw_rates(env: TrackingEnv, n_copies: int, threads: int) -> dict[str, float]
 
 
 def _time_single(env: TrackingEnv, steps: int) -> tuple[float, float]:
-    """(control steps/s, Python time / physics time): physics = the time spent in the core's
-    ``physics`` (substeps + the closing ``mj_forward``), measured inside the same run as thread
-    CPU time, so that other processes on the machine do not bias the split."""
+    """(control steps/s, Python time / physics time): physics = the wall time spent in the
+    core's ``physics`` (substeps + the closing ``mj_forward``), measured inside the same run
+    (wall time: mjbatch may step on a worker thread, which the caller's CPU clock misses)."""
     core = env.core
     inner, spent = core.physics, [0.0]
 
     def timed(ctrl: np.ndarray) -> np.ndarray:
-        t0 = time.thread_time()
+        t0 = time.perf_counter()
         out = inner(ctrl)
-        spent[0] += time.thread_time() - t0
+        spent[0] += time.perf_counter() - t0
         return out
 
     core.physics = timed
     try:
         env.reset(seed=0, options={"eval": True})
-        t, cpu = time.perf_counter(), time.thread_time()
+        t = time.perf_counter()
         for _ in range(steps):
             *_, term, trunc, _ = env.step(env.reference_action())
             if term or trunc:
                 env.reset(options={"eval": True})
-        total, cpu = time.perf_counter() - t, time.thread_time() - cpu
+        total = time.perf_counter() - t
     finally:
         core.physics = inner
-    return steps / total, (cpu - spent[0]) / spent[0]
+    return steps / total, (total - spent[0]) / spent[0]
 
 
 def _time_vector(vec: Any, steps: int, actions: Any) -> float:
