@@ -46,12 +46,17 @@ def main(argv: list[str] | None = None) -> int:
     code = evaluate.main([str(run / "model.zip"), "--episodes", str(args.episodes)])
     if code:
         return code
+    best = run / "best" / "model.zip"
+    if best.is_file():  # the policy kept by the frame-0 evaluations during training
+        code = evaluate.main([str(best), "--episodes", str(args.episodes), "--no-replay",
+                              "--out", str(run / "eval_best")])
+        if code:
+            return code
     curve = out / "curve.png"
     plot.plot_runs([str(run)], curve, title=f"{args.env}: residual PPO, {args.timesteps} env "
                    "steps (demo)")
-    print(f"learning curve: {curve}\nevaluation table (last policy): {run / 'eval' / 'eval.md'}"
-          f"\nbest policy on the frame-0 evaluations during training: {run / 'best'} "
-          f"(python recipes/evaluate.py {run / 'best'})")
+    print(f"learning curve: {curve}\nevaluation tables: {run / 'eval' / 'eval.md'} (last policy "
+          f"and the zero-residual replay), {run / 'eval_best' / 'eval.md'} (best policy)")
     return 0
 
 
