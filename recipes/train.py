@@ -91,7 +91,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help=f"initial log std of the policy (residual {RESIDUAL_LOG_STD_INIT}, "
                    f"imitator {IMITATOR_LOG_STD_INIT})")
     p.add_argument("--warmup-steps", type=int, default=None, help="residual lr warm-up, env "
-                   f"steps (default {WARMUP_FRACTION:.0%} of --timesteps)")
+                   f"steps (default {100 * WARMUP_FRACTION:.0f}%% of --timesteps)")
     p.add_argument("--curriculum-steps", type=int, default=None,
                    help="env steps over which the termination thresholds tighten from 2x to 1x "
                    "(default: half of --timesteps)")

@@ -253,3 +253,15 @@ def test_demo_training_part(tmp_path, capsys):
     assert (out / "curve.png").is_file()
     assert (out / "run" / "eval" / "eval.md").is_file()
     assert "zero-residual replay" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("script", ["train.py", "evaluate.py", "plot.py", "demo.py"])
+def test_recipe_help_renders(script):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "recipes" / script
+    out = subprocess.run([sys.executable, str(path), "--help"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "usage" in out.stdout
