@@ -101,7 +101,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-every", type=int, default=None,
                    help="frame-0 evaluation (and best/ policy) every N PPO iterations "
                    "(default 10; 0: off)")
-    p.add_argument("--threads", type=int, default=None, help="MuJoCo rollout threads (2)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="physics threads of the batched env (mjbatch; default 2)")
     p.add_argument("--torch-threads", type=int, default=1,
                    help="torch intra-op threads (default 1: the MLP is small and the physics "
                    "threads need the cores)")
