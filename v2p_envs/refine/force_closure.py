@@ -27,7 +27,9 @@ and the normals turn with them, so an analytic gradient would need the surfaces'
 geometry; an evaluation costs ~0.5 ms with the forces held). With the paper's weights in SI units
 the distance term (1000 x m^2: 1 cm costs 0.1) is two orders below the grasp energy (100 x up to
 64), so on its own it lets fingers sink into the object to find better normals: penetration
-deeper than ``max_penetration_m`` (2 mm, below the reference's own depth) is penalised hard.
+deeper than ``max_penetration_m`` (2 mm) is penalised hard. The floor is absolute, not relative
+to the reference: retargeting matches fingertips, so bulkier robot links (Allegro's 14 mm
+phalanges, a robot palm on a tool handle) start 1-2 cm inside the object, where MuJoCo ejects it.
 """
 
 from __future__ import annotations
@@ -264,7 +266,7 @@ def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = 
     hi = np.concatenate([np.full(6, np.inf), gm.hand.joint_limits[:, 1]])
     bounds = list(zip((lo - x_ref) / scale, (hi - x_ref) / scale, strict=True))
     weight = np.concatenate([np.full(3, 1.0 / cfg.ref_trans_scale_m**2), np.ones(len(x_ref) - 3)])
-    floor = np.minimum(dist[links], 0.0) - cfg.max_penetration_m
+    floor = -cfg.max_penetration_m  # absolute: a retargeted link sunk 1-2 cm in must come out
 
     def terms(x: np.ndarray, lam: np.ndarray | None):
         d, p, n = gm.contacts(x, links)
@@ -279,11 +281,12 @@ def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = 
 
     x = x_ref.copy() if x_init is None else np.asarray(x_init, float).copy()
     j0, e0, d0, _, _ = terms(x_ref, None)
-    iterations, j_prev = 0, np.inf
+    x, iterations = _distance_pass(gm, x_ref, x, links, floor, weight, scale, bounds)
+    j_prev = np.inf
     while iterations < cfg.max_iter:
-        _, e_now, _, _, lam = terms(x, None)  # the force QP, re-solved every qp_interval steps
-        if iterations and cfg.w_ge * e_now < cfg.closure_tol:
-            break  # force closure reached: the rest would only trade mm of distance
+        _, e_now, d_now, _, lam = terms(x, None)  # the force QP, re-solved every qp_interval
+        if cfg.w_ge * e_now < cfg.closure_tol and d_now.min() >= floor - 1e-4:
+            break  # force closure without deep penetration: the rest would only trade mm
 
         def fun(u: np.ndarray, lam=lam) -> float:
             return terms(_couple(gm.hand, x_ref + u * scale), lam)[0]
@@ -300,6 +303,38 @@ def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = 
     if j1 > j0:  # never return a frame worse than the reference by the objective
         x, j1, e1, d1 = x_ref.copy(), j0, e0, d0
     return RepairResult(x, j0, j1, e0, e1, d0, d1, iterations)
+
+
+def _distance_pass(gm: GraspModel, x_ref: np.ndarray, x: np.ndarray, links: list[int],
+                   floor: float, weight: np.ndarray, scale: np.ndarray, bounds: list
+                   ) -> tuple[np.ndarray, int]:
+    """J without the grasp energy (distance, penetration and reference terms), with its analytic
+    gradient: d dist_i / dx = n_i . J_i(p_i) (outward object normal at the contact point, the
+    point's Jacobian on its hand link). Most unstable retargeted frames already reach closure in
+    the model (E_ge ~ 0 with a few contacts and mu = 0.15) and fail only by penetration; this
+    pass fixes those in tens of evaluations instead of the finite-difference loop's ~20 per
+    gradient. The caller then runs the full J where closure is still missing."""
+    from scipy.optimize import minimize
+
+    cfg = gm.cfg
+    eye = np.eye(len(x_ref))
+    couple = np.stack([_couple(gm.hand, e) - _couple(gm.hand, 0 * e) for e in eye], axis=1)
+
+    def fun_grad(u: np.ndarray) -> tuple[float, np.ndarray]:
+        xx = _couple(gm.hand, x_ref + u * scale)
+        d, p, n = gm.contacts(xx, links)
+        dd = np.stack([n[c] @ gm.point_jacobian(k, p[c]) for c, k in enumerate(links)])
+        dx = xx - x_ref
+        pen = np.minimum(d - floor, 0.0)
+        j = (cfg.w_dist * float(((d - cfg.d) ** 2).sum()) + _W_PEN * float((pen * pen).sum())
+             + cfg.w_ref * float((weight * dx * dx).sum()))
+        g = 2 * (cfg.w_dist * (d - cfg.d) + _W_PEN * pen) @ dd + 2 * cfg.w_ref * weight * dx
+        return j, (couple.T @ g) * scale
+
+    res = minimize(fun_grad, (x - x_ref) / scale, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": cfg.max_iter, "maxls": cfg.inner_iter, "ftol": cfg.tol,
+                            "gtol": 1e-9})
+    return _couple(gm.hand, x_ref + res.x * scale), int(res.nit)
 
 
 _W_PEN = 1e9  # J per m^2 beyond the penetration floor: 1 mm over costs 1000 (w_ge * E is <= ~6400)

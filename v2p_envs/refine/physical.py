@@ -9,7 +9,14 @@
    ramped in/out over ``blend_frames`` frames around the run, so the repaired trajectory stays
    smooth and still follows the object.
 3. The PD targets keep their squeeze offset: new target = new qpos + (old target - old qpos).
-4. The frames are validated again; both reports go into ``quality["physical"]``.
+4. Seat compensation (ours, not in the paper): the squeezed fingers seat the object up to 2-3 cm
+   away from its reference pose (a PD hand is no kinematic hand). For the frames still unstable,
+   the validation's seated pose S_f gives the world correction O_f S_f^-1, which moved onto the
+   hand (as an object-frame wrist change, median-filtered over 5 frames) makes the object seat
+   where the reference has it; up to ``seat_iterations`` rounds, a round kept only if it raises
+   the stable fraction. Measured on HoldMicrophone-Inspire after force closure: stable 7% ->
+   55% in three rounds (seat offset median 24 -> 7 mm).
+5. The frames are validated again; both reports go into ``quality["physical"]``.
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ class PhysicalConfig:
     force_closure: ForceClosureConfig = field(default_factory=ForceClosureConfig)
     keyframe_stride: int = 6
     blend_frames: int = 3
+    seat_iterations: int = 3
+    seat_filter: int = 5
 
 
 def _runs(frames: np.ndarray) -> list[np.ndarray]:
@@ -142,8 +151,18 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         qpos[f, 6:] = hand.enforce_couplings(qpos[f, 6:])
     target = qpos + (robot.control_qpos - robot.qpos)
     refined = robot.replace(qpos=qpos, target_qpos=target)
+    core = _core(refined)
+    after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
+    seat_rounds = 0
+    for _ in range(cfg.seat_iterations if len(repairs) else 0):
+        if after.stable.all():
+            break
+        trial = _seat_compensated(refined, after, k_obj, cfg)
+        trial_report = validate(trial, cfg.stability, frames=before.contact_frames, core=core)
+        if trial_report.stable_fraction <= after.stable_fraction:
+            break
+        refined, after, seat_rounds = trial, trial_report, seat_rounds + 1
     refined = _refresh_sites(refined, hand)
-    after = validate(refined, cfg.stability, frames=before.contact_frames, core=_core(refined))
     elapsed = time.perf_counter() - t0
     quality = {
         "stable_fraction_before": before.stable_fraction,
@@ -151,6 +170,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         "contact_frames": int(len(before.contact_frames)),
         "repaired_frames": int((weight >= 1.0).sum()),
         "keyframes": len(repairs),
+        "seat_rounds": seat_rounds,
         "max_drift_before_m": float(before.drift_pos_m.max(initial=0.0)),
         "max_drift_after_m": float(after.drift_pos_m.max(initial=0.0)),
         "min_contact_dist_after_m": float(min((r["min_dist_after_m"] for r in repairs),
@@ -162,6 +182,41 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
                "unstable_after": after.unstable_frames.tolist()}
     out = refined.replace(quality={**robot.quality, "physical": quality})
     return out.with_history("refine_physical", **history)
+
+
+def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
+                      cfg: PhysicalConfig) -> RobotDemo:
+    """``robot`` with the wrist of every unstable frame moved so that the object would seat at
+    its reference pose (step 4 of the module docstring); smoothed and ramped like the repairs."""
+    from scipy.ndimage import median_filter
+
+    bad = ~report.stable
+    frames = report.contact_frames[bad]
+    unstable = set(frames.tolist())
+    deltas = np.zeros((len(frames), 6))
+    for i, c in enumerate(np.flatnonzero(bad)):
+        f = frames[i]
+        obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
+        seated = report.seated_pose[c]
+        d = np.linalg.inv(_pose(seated[:3], seated[3:] / np.linalg.norm(seated[3:]))) @ obj
+        deltas[i] = np.concatenate([Rotation.from_matrix(d[:3, :3]).as_rotvec(), d[:3, 3]])
+    qpos, target = robot.qpos.copy(), robot.control_qpos.copy()
+    n_t = robot.n_frames
+    for run in _runs(frames):
+        sel = np.isin(frames, run)
+        dr = median_filter(deltas[sel], size=(min(cfg.seat_filter, int(sel.sum())), 1),
+                           mode="nearest")
+        ramp = [(run[0] - s, dr[0], 1 - s / (cfg.blend_frames + 1))
+                for s in range(1, cfg.blend_frames + 1)]
+        ramp += [(run[-1] + s, dr[-1], 1 - s / (cfg.blend_frames + 1))
+                 for s in range(1, cfg.blend_frames + 1)]
+        for f, delta, w in [*zip(run, dr, np.ones(len(run)), strict=True), *ramp]:
+            if not 0 <= f < n_t or (w < 1 and f in unstable):
+                continue  # a ramp never overwrites another run's full correction
+            obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
+            qpos[f, :6] = _apply_delta(obj, robot.qpos[f, :6], w * delta)
+            target[f, :6] = _apply_delta(obj, robot.control_qpos[f, :6], w * delta)
+    return robot.replace(qpos=qpos, target_qpos=target)
 
 
 def _refresh_sites(robot: RobotDemo, hand: object) -> RobotDemo:

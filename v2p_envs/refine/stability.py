@@ -2,15 +2,22 @@
 
 For every contact frame of a RobotDemo the hand and objects are placed at the reference state
 (zero velocities), the hand's PD targets of that frame are held, and the scene (the residual-stage
-environment's physics: same model, friction and wrist gains) is simulated for ``horizon_s``. The
-frame is stable when the manipulated object's pose moved by at most ``tol_pos_m`` and
-``tol_rot_rad`` (rotation up to the object's symmetry). All frames run as one batch in MuJoCo's
-``rollout`` thread pool.
+environment's physics: same model, friction and wrist gains) is simulated under gravity in two
+phases, all frames as one batch in MuJoCo's ``rollout`` thread pool:
 
-Defaults: 0.3 s horizon, 1 cm, 10 degrees. A held object that is not gripped slides or falls
-centimetres within 0.3 s (free fall: 44 cm), while a holding grasp settles within a few
-millimetres as the fingers press to their squeezed targets, so the split is clear; 0.3 s is ten
-reference frames, longer than any grasp transient of the PD hands here.
+1. *seat* (``seat_s`` = 0.1 s): the fingers press from the kinematic pose to their squeezed
+   targets and the object settles into the grasp. It may move by up to the tracking tolerance
+   (``seat_pos_m`` 2 cm, ``seat_rot_rad`` 30 degrees, the environments' success thresholds): a
+   grasp that seats the object further away loses the tracking target at once.
+2. *hold* (``horizon_s`` = 0.3 s): from the seated pose the object may drift at most
+   ``tol_pos_m`` 5 mm and ``tol_rot_rad`` 5 degrees (rotation up to the object's symmetry).
+
+Why two phases: measured on the ground-truth references (Arti-MANO, which replays every feasible
+task), a one-phase test from the reference state (1 cm / 10 degrees after 0.3 s) called 73-86% of
+StackBlocks and HoldMicrophone frames unstable although the replay holds them: the squeeze seats
+the object 6-12 mm / up to 24 degrees away within the first 50 ms, and it stays there (0.2-0.7 mm
+of drift in the next 0.3 s). A grasp that does not hold slides or falls centimetres within the
+hold phase (free fall: 44 cm in 0.3 s), so 5 mm separates the cases clearly.
 Contact frames: at least ``min_tips`` reference fingertips within ``contact_m`` of the surface.
 """
 
@@ -29,9 +36,12 @@ _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 @dataclass(frozen=True)
 class StabilityConfig:
+    seat_s: float = 0.1
+    seat_pos_m: float = 0.02
+    seat_rot_rad: float = float(np.deg2rad(30.0))
     horizon_s: float = 0.3
-    tol_pos_m: float = 0.01
-    tol_rot_rad: float = float(np.deg2rad(10.0))
+    tol_pos_m: float = 0.005
+    tol_rot_rad: float = float(np.deg2rad(5.0))
     contact_m: float = 0.01
     min_tips: int = 2
     threads: int = 2
@@ -41,8 +51,11 @@ class StabilityConfig:
 class StabilityReport:
     contact_frames: np.ndarray  # (C,) frame indices checked
     stable: np.ndarray  # (C,) bool
-    drift_pos_m: np.ndarray  # (C,)
+    drift_pos_m: np.ndarray  # (C,) hold phase: seated -> end
     drift_rot_rad: np.ndarray  # (C,)
+    seat_pos_m: np.ndarray | None = None  # (C,) seat phase: reference -> seated
+    seat_rot_rad: np.ndarray | None = None
+    seated_pose: np.ndarray | None = None  # (C, 7) object pose after the seat phase
 
     @property
     def stable_fraction(self) -> float:
@@ -57,7 +70,9 @@ class StabilityReport:
                 "stable_fraction": self.stable_fraction,
                 "max_drift_pos_m": float(self.drift_pos_m.max()) if len(self.stable) else 0.0,
                 "median_drift_pos_m": float(np.median(self.drift_pos_m)) if len(
-                    self.stable) else 0.0}
+                    self.stable) else 0.0,
+                "median_seat_pos_m": float(np.median(self.seat_pos_m)) if len(
+                    self.stable) and self.seat_pos_m is not None else 0.0}
 
 
 def _core(robot: RobotDemo):
@@ -107,20 +122,28 @@ def validate(robot: RobotDemo, config: StabilityConfig | None = None,
         data.ctrl[ids.act] = ctrl[f]
         control[i] = data.ctrl
         mujoco.mj_getState(model, data, init[i], _STATE)
-    nstep = max(1, round(cfg.horizon_s / model.opt.timestep))
+    n_seat = max(1, round(cfg.seat_s / model.opt.timestep))
+    nstep = n_seat + max(1, round(cfg.horizon_s / model.opt.timestep))
     datas = [mujoco.MjData(model) for _ in range(cfg.threads)]
     with rollout.Rollout(nthread=cfg.threads) as pool:
         state, _ = pool.rollout(model, datas, init, np.repeat(control[:, None], nstep, axis=1),
                                 nstep=nstep)
     q0 = 1 + ids.obj_qadr  # FULLPHYSICS state: time, then qpos
-    end = state[:, -1, q0:q0 + 7]
     start = robot.object_pose[frames, m_index]
-    drift_pos = np.linalg.norm(end[:, :3] - start[:, :3], axis=1)
+    seated_pose = state[:, n_seat - 1, q0:q0 + 7]
+    end_pose = state[:, -1, q0:q0 + 7]
+    rot_start, rot_seat, rot_end = (_rotations(x[:, 3:]) for x in (start, seated_pose, end_pose))
+    seat_pos = np.linalg.norm(seated_pose[:, :3] - start[:, :3], axis=1)
+    seat_rot = object_rotation_error(rot_seat, rot_start, core.symmetry)
+    drift_pos = np.linalg.norm(end_pose[:, :3] - seated_pose[:, :3], axis=1)
+    drift_rot = object_rotation_error(rot_end, rot_seat, core.symmetry)
+    stable = ((seat_pos <= cfg.seat_pos_m) & (seat_rot <= cfg.seat_rot_rad)
+              & (drift_pos <= cfg.tol_pos_m) & (drift_rot <= cfg.tol_rot_rad))
+    return StabilityReport(frames, stable, drift_pos, drift_rot, seat_pos, seat_rot,
+                           seated_pose.copy())
+
+
+def _rotations(quat: np.ndarray) -> np.ndarray:
     from ..rotations import quat_to_matrix
 
-    rot_end = np.asarray(quat_to_matrix(end[:, 3:] / np.linalg.norm(end[:, 3:], axis=1,
-                                                                     keepdims=True)))
-    rot_start = np.asarray(quat_to_matrix(start[:, 3:]))
-    drift_rot = object_rotation_error(rot_end, rot_start, core.symmetry)
-    stable = (drift_pos <= cfg.tol_pos_m) & (drift_rot <= cfg.tol_rot_rad)
-    return StabilityReport(frames, stable, drift_pos, drift_rot)
+    return np.asarray(quat_to_matrix(quat / np.linalg.norm(quat, axis=1, keepdims=True)))
