@@ -182,9 +182,9 @@ _TASKS: tuple[TaskSpec, ...] = (
         (TaskObject("cup", "cup", "manipulated", (0.08, -0.08, 0.0)),
          TaskObject("bowl", "bowl", "target", (-0.09, 0.09, 0.0), free=False)),
         "power", _FROM_HAND_SIDE,
-        "Wrap the hand around the cup's side, lift it about 15 cm, move it beside and above the "
-        "bowl, tilt it about 100 degrees about a horizontal axis so the rim points into the bowl, "
-        "hold, tilt back upright and place the cup back at its start.",
+        "Wrap the hand around the cup's side (palm on it, thumb on the rim), lift it about 12 cm, "
+        "move it beside and above the bowl, tilt it about 85 degrees about a horizontal axis so "
+        "the rim points into the bowl, hold, tilt back upright and put the cup back at its start.",
         goal_pos=(0.08, -0.08, 0.0), goal_quat=_IDENTITY,
     ),
     TaskSpec(

@@ -8,7 +8,8 @@ penalty objective (all distance terms in millimetres, squared):
   for power and handle grasps a weak one-sided pull of the palm points onto the surface;
 * *envelop* (power grasps of the tasks in ``_TASK_ENVELOP``): a strong palm pull and the thumb
   opposing the fingers (its pad's surface normal against their mean normal), a hollow object
-  wrapped on its outside;
+  wrapped on its outside; with *thumb on the rim* (``_TASK_THUMB_RIM``) the thumb's pad targets
+  the vessel itself (its rim) instead of the filled outside, without the opposition term;
 * *penetration*: every capsule axis sample's ``sdf - radius`` below 0 (torch analytic SDF of the
   object's primitives, :class:`~.hand_geometry.ObjectSDF`), heavily weighted; likewise the table
   plane (z = 0 of the world with the object at rest) when a table pose is given;
@@ -100,10 +101,17 @@ ENVELOP_PULL = 1.0
 OPPOSITION_COS = 0.5
 # Tasks whose power grasp envelops: the brush's fingertip-only grip let the handle roll out of
 # the hand during the strokes (lost at frame 88); with palm contact and an opposing thumb it holds.
-# The other power grasps keep the plain objective: on the microphone it moved the thumb pad 2-4
-# mm off the surface and its replay became fragile; on the cup the thumb could not reach the
-# body's side (5-20 mm off), see the closing report of issue 4.
-_TASK_ENVELOP = frozenset({"use_brush"})
+# The cup's plain grasp (fingertips only) let it slide out of the hand in the pour's tilt (lost at
+# frame 119); wrapped with the palm on its side it holds (its thumb: ``_TASK_THUMB_RIM``). The
+# other power grasps keep the plain objective: on the microphone it moved the thumb pad 2-4 mm off
+# the surface and its replay became fragile.
+_TASK_ENVELOP = frozenset({"use_brush", "pour_cup"})
+# Enveloping grasps of a vessel whose thumb rests on the rim (``thumb_on_rim``): on the 7.5 cm
+# tumbler the thumb cannot reach round the near side from a hand that wraps it below the rim (the
+# thumb's workspace from there only covers the top), and with the opposition term it hovered 21
+# mm above the rim; on the rim it presses the cup down into the fingers' wrap, which keeps it
+# from sliding out along its axis while it is tilted.
+_TASK_THUMB_RIM = frozenset({"pour_cup"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +181,7 @@ class _Problem:
     def __init__(self, geo: HandGeometry, sdf: ObjectSDF, target: ObjectSDF, grasp_type: str,
                  fingers: tuple[str, ...], a: np.ndarray, site: np.ndarray,
                  axis: np.ndarray | None, table: np.ndarray | None, squeeze_m: float,
-                 envelop: bool = False) -> None:
+                 envelop: bool = False, thumb_target: ObjectSDF | None = None) -> None:
         import torch
 
         def tensor(x: Any) -> Any:
@@ -187,6 +195,8 @@ class _Problem:
         self.cos_tol = float(np.cos(APPROACH_TOLERANCE_RAD))
         self.envelop = envelop and grasp_type == "power"
         self.pull_w = ENVELOP_PULL if self.envelop else _W["pull"]
+        # the thumb's own contact target (a vessel's rim), replacing ``target`` and opposition
+        self.thumb_target = thumb_target if self.fingers[:1] == [0] else None
 
     def _normals(self, pts: Any) -> Any:
         """Outward unit normals (..., 3) of the object's surface near points (..., 3): central
@@ -209,11 +219,17 @@ class _Problem:
         clear = 1000.0 * (self.sdf(pts) - radii)  # (R, S) mm
         terms = {"pen": ((clear + self.squeeze_mm).clamp(max=0.0) ** 2).sum(-1)}  # squeeze free
         pads = 1000.0 * self.target(posed.pads[:, self.fingers])
+        if self.thumb_target is not None:
+            import torch
+
+            thumb = 1000.0 * self.thumb_target(posed.pads[:, :1])
+            pads = torch.cat([thumb, pads[..., 1:]], -1)
         terms["contact"] = ((pads + self.squeeze_mm) ** 2).sum(-1)
         if self.type in ("power", "handle"):
             palm = 1000.0 * self.sdf(posed.palm_points)
             terms["pull"] = (palm.clamp(min=0.0) ** 2).sum(-1)
-        if self.envelop and 0 in self.fingers and len(self.fingers) > 1:
+        if (self.envelop and self.thumb_target is None and 0 in self.fingers
+                and len(self.fingers) > 1):
             normals = self._normals(posed.pads[:, self.fingers])  # outward, object surface
             others = normals[..., 1:, :].mean(-2)
             others = others / (others.norm(dim=-1, keepdim=True) + 1e-9)
@@ -263,6 +279,7 @@ def synthesize_grasp(
     squeeze_m: float = 0.001,
     hand_shape: np.ndarray | None = None,
     envelop: bool = False,
+    thumb_on_rim: bool = False,
 ) -> Grasp:
     """Best of ``n_restarts`` optimised grasps of ``object_name`` with ``grasp_type``.
 
@@ -275,6 +292,9 @@ def synthesize_grasp(
     :param envelop: power grasps only: palm on the surface and the thumb opposing the fingers
         (:data:`ENVELOP_PULL`, :data:`OPPOSITION_COS`); a hollow object is wrapped on the outside
         (:func:`solid_hull`).
+    :param thumb_on_rim: with ``envelop`` on a hollow object: the thumb's pad touches the vessel
+        itself (its rim; the hull still keeps every capsule out of the cavity) and the thumb is
+        not asked to oppose the fingers.
     """
     import torch
 
@@ -294,9 +314,11 @@ def synthesize_grasp(
         tf = np.asarray(world_from_object, float)
         table = np.r_[tf[2, :3], tf[2, 3]]  # world z of object-frame p: table[:3] @ p + table[3]
     geo, sdf, target = HandGeometry(hand_shape=hand_shape), ObjectSDF(obj), ObjectSDF(obj, parts)
+    thumb_target = None
     if envelop and grasp_type == "power" and obj.hollow:  # wrap the outside, not the cavity
         hull = ObjectSDF(solid_hull(obj))
         sdf, target = hull, hull
+        thumb_target = ObjectSDF(obj, parts) if thumb_on_rim else None
     q0 = np.clip(0.5 * (SYNERGIES[grasp_type] + SYNERGIES["open"]), *HINGE_LIMITS.T)
     extent = 0.5 * np.abs(hi - lo) @ np.abs(a) + 0.01
     noms = _tilted_starts(geo, grasp_type, a, axis, site, extent, q0, table)
@@ -306,7 +328,7 @@ def synthesize_grasp(
     try:
         q, rotvec, pos, rot0, app = _starts(rng, n_restarts, q0, noms, grasp_type, axis)
         prob = _Problem(geo, sdf, target, grasp_type, fingers, app, site, axis, table, squeeze_m,
-                        envelop)
+                        envelop, thumb_target)
         q, rotvec, pos, total = _optimise(prob, q, rotvec, pos, rot0, n_iters)
         best = int(np.argmin(total))
         with torch.no_grad():
@@ -423,6 +445,7 @@ def synthesize_task_grasp(task_name: str, rng: np.random.Generator, **kwargs: An
     tf = task_object_pose(task.name)
     kwargs.setdefault("contact_fingers", _TASK_FINGERS.get(task.name))
     kwargs.setdefault("envelop", task.name in _TASK_ENVELOP)
+    kwargs.setdefault("thumb_on_rim", task.name in _TASK_THUMB_RIM)
     approach = tf[:3, :3].T @ np.array(task.approach_dir)
     return synthesize_grasp(task.manipulated.object_name, task.grasp_type, rng, approach,
                             world_from_object=tf, **kwargs)  # type: ignore[arg-type]

@@ -133,7 +133,9 @@ def _hold_microphone(task: TaskSpec) -> list[Segment]:
 
 SCRIPTS: dict[str, Callable[[TaskSpec], list[Segment]]] = {
     "stack_blocks": _stack_blocks,
-    "pour_cup": lambda t: _pour(t, np.deg2rad(100.0)),
+    # 85 degrees: the rim well below the bottom, a realistic pour; at 100 the enveloping grasp's
+    # wrap (palm on the side, thumb on the rim) lets the tumbler slip 2 cm by the put-back
+    "pour_cup": lambda t: _pour(t, np.deg2rad(85.0)),
     "place_orange": _place_orange,
     "pour_mug": lambda t: _pour(t, np.deg2rad(90.0)),
     "use_brush": _use_brush,
