@@ -34,6 +34,14 @@ SUCCESS_ROT_RAD = math.radians(30.0)
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _YAW_180 = (0.0, 0.0, 0.0, 1.0)
 _YAW_M45 = (math.cos(math.radians(-22.5)), 0.0, 0.0, math.sin(math.radians(-22.5)))
+_YAW_90 = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+# The toothbrush lies with its head on the top edge of a toothpaste carton (3.5 cm, its long side
+# across the brush) 14 cm from the butt, the butt's lower edge on the table: tilted by asin(0.25)
+# (14.5 deg), its grip 1.3-2.3 cm above the table, where thumb and fingers reach its sides. Lying
+# flat, its 11 mm handle left no room for the thumb's side (only the edges: the grip rolled it).
+_TB_TILT = math.asin(0.035 / 0.14)
+_TB_QUAT = (0.0, math.sin(_TB_TILT / 2.0), 0.0, math.cos(_TB_TILT / 2.0))  # yaw 180, head up
+_TB_CARTON_X = 0.12 - (0.14 * math.cos(_TB_TILT) + 0.0055 * math.sin(_TB_TILT)) - 0.0225
 
 
 class UnknownTaskError(ValueError):
@@ -217,8 +225,9 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "hammer", "Hammer", "Hammering",
-        (TaskObject("hammer", "hammer", "manipulated", (0.20, -0.10, 0.012), _YAW_180),
-         TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False)),
+        (TaskObject("hammer", "hammer", "manipulated", (0.20, -0.10, 0.050), _YAW_180),
+         TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False),
+         TaskObject("rest", "tool_rest", "static", (-0.05, -0.10, 0.0), free=False)),
         "power", _FROM_HAND_SIDE,
         "Grip the hammer handle near its end, lift it, turn it so the striking face points down "
         "above the nail in the board, strike the nail head two or three times with short wrist "
@@ -226,7 +235,10 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "use_toothbrush", "UseToothbrush", "Using Toothbrush",
-        (TaskObject("toothbrush", "toothbrush", "manipulated", (0.12, -0.06, 0.0055), _YAW_180),),
+        (TaskObject("toothbrush", "toothbrush", "manipulated",
+                    (0.12, -0.06, 0.0055 * math.cos(_TB_TILT)), _TB_QUAT),
+         TaskObject("toothpaste", "toothpaste", "static", (_TB_CARTON_X, -0.06, 0.0), _YAW_90,
+                    free=False)),
         "tripod", _FROM_ABOVE,
         "Pick the toothbrush up by its handle between thumb, index and middle finger, raise it "
         "to about 0.25 m, hold it horizontally with the bristles sideways and make small brushing "

@@ -41,6 +41,8 @@ from v2p_envs.synth.hand_geometry import (
     HINGE_LIMITS,
     HandGeometry,
     ObjectSDF,
+    Obstacle,
+    ObstacleSDF,
     evaluate_pose,
     hinges_to_pose,
 )
@@ -82,7 +84,7 @@ GRASP_SITES: dict[str, _Site] = {
     "mug": ((0.066, 0.0, 0.051), (0.0, 0.0, 1.0), (25, 26, 27)),
     "brush": ((0.06, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
     "hammer": ((0.08, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
-    "toothbrush": ((0.06, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
+    "toothbrush": ((0.04, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
     "microphone": ((0.0, 0.0, 0.065), (0.0, 0.0, 1.0), (0, 1)),
 }  # fmt: skip
 APPROACH_TOLERANCE_RAD = np.radians(35.0)
@@ -104,6 +106,15 @@ OPPOSITION_COS = 0.5
 # mm off the surface and its replay became fragile; on the cup the thumb could not reach the
 # body's side (5-20 mm off), see the closing report of issue 4.
 _TASK_ENVELOP = frozenset({"use_brush"})
+# Opposed precision grasps (``oppose=True``, tripod/pinch): the thumb pad's surface normal within
+# acos(TRIPOD_OPPOSITION_COS) of the opposite of the fingers' mean normal, weighted
+# ``TRIPOD_OPPOSITION_W`` (instead of ``_W["oppose"]``), so that the squeeze forces of thumb and
+# fingers cancel. The toothbrush's unconstrained tripod put the thumb on the butt's corner and
+# index and middle on one side: the squeeze pushed the 18 g handle out of the grasp at the lift.
+TRIPOD_OPPOSITION_COS = 0.97
+TRIPOD_OPPOSITION_W = 3000.0
+TRIPOD_LEVER_W = 1.0  # weight of the pinch line's offsets from the handle's axis (mm^-2)
+_TASK_OPPOSE = frozenset({"use_toothbrush"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +125,8 @@ class Grasp:
     came from (:mod:`.hand_geometry`); wrist_rot (3, 3) / wrist_pos (3,): the wrist joint's
     frame as in ``HumanHand``; hand_shape (10,): β; keypoints (21, 3); approach_dir (3,): unit,
     from the object towards where the hand came from; world_from_object (4, 4) or None: the
-    object pose whose table (world z = 0) was an obstacle.
+    object pose whose table (world z = 0) was an obstacle; obstacles: fixed supports the object
+    rests on, (object name, 4x4 pose in the object frame), kept clear like the table.
     Metrics: max_penetration_mm over all hand capsules (object, and table if given),
     tip_distance_mm: signed distance of each contact finger's pad (negative = squeezed), time_s.
     """
@@ -134,6 +146,7 @@ class Grasp:
     time_s: float
     world_from_object: np.ndarray | None = None
     hand_shape: np.ndarray = field(default_factory=lambda: np.zeros(10))
+    obstacles: tuple[Obstacle, ...] = ()
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -151,8 +164,12 @@ def _rot_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return rotations.axis_angle_to_matrix(_unit(axis) * angle)
 
 
-def _initial_frame(grasp_type: str, a: np.ndarray, axis: np.ndarray | None) -> np.ndarray:
-    """Nominal wrist rotation for approach a (object frame) and the handle axis."""
+def _initial_frame(grasp_type: str, a: np.ndarray, axis: np.ndarray | None,
+                   across: bool = False) -> np.ndarray:
+    """Nominal wrist rotation for approach a (object frame) and the handle axis; ``across``:
+    pinch/tripod fingers across the handle (thumb and fingers on opposite sides of it)."""
+    if across and grasp_type in ("pinch", "tripod") and axis is not None:
+        return _frame(np.cross(axis, a), -a)
     if grasp_type == "handle" and axis is not None:
         f = -(a - (a @ axis) * axis)
         return _frame(f, np.cross(axis, f))  # thumb side (canonical +z) along +axis
@@ -173,7 +190,8 @@ class _Problem:
     def __init__(self, geo: HandGeometry, sdf: ObjectSDF, target: ObjectSDF, grasp_type: str,
                  fingers: tuple[str, ...], a: np.ndarray, site: np.ndarray,
                  axis: np.ndarray | None, table: np.ndarray | None, squeeze_m: float,
-                 envelop: bool = False) -> None:
+                 envelop: bool = False, oppose: bool = False,
+                 obstacles: tuple[Obstacle, ...] = ()) -> None:
         import torch
 
         def tensor(x: Any) -> Any:
@@ -187,6 +205,9 @@ class _Problem:
         self.cos_tol = float(np.cos(APPROACH_TOLERANCE_RAD))
         self.envelop = envelop and grasp_type == "power"
         self.pull_w = ENVELOP_PULL if self.envelop else _W["pull"]
+        self.obstacles = ObstacleSDF(obstacles) if obstacles else None
+        self.oppose_cos = OPPOSITION_COS if self.envelop else (TRIPOD_OPPOSITION_COS if oppose
+                                                               else None)
 
     def _normals(self, pts: Any) -> Any:
         """Outward unit normals (..., 3) of the object's surface near points (..., 3): central
@@ -213,15 +234,20 @@ class _Problem:
         if self.type in ("power", "handle"):
             palm = 1000.0 * self.sdf(posed.palm_points)
             terms["pull"] = (palm.clamp(min=0.0) ** 2).sum(-1)
-        if self.envelop and 0 in self.fingers and len(self.fingers) > 1:
+        if self.oppose_cos is not None and 0 in self.fingers and len(self.fingers) > 1:
             normals = self._normals(posed.pads[:, self.fingers])  # outward, object surface
             others = normals[..., 1:, :].mean(-2)
             others = others / (others.norm(dim=-1, keepdim=True) + 1e-9)
             cos = (normals[..., 0, :] * others).sum(-1)
-            terms["oppose"] = (cos + OPPOSITION_COS).clamp(min=0.0) ** 2
+            terms["oppose"] = (cos + self.oppose_cos).clamp(min=0.0) ** 2
+            if not self.envelop:
+                terms["oppose"] = terms["oppose"] * (TRIPOD_OPPOSITION_W / _W["oppose"])
         if self.table is not None:
             z = 1000.0 * (pts @ self.table[:3] + self.table[3] - radii) - 1.0  # 1 mm clearance
             terms["table"] = (z.clamp(max=0.0) ** 2).sum(-1)
+        if self.obstacles is not None:  # supports: kept clear like the table, 1 mm
+            z = 1000.0 * (self.obstacles(pts) - radii) - 1.0
+            terms["table"] = terms.get("table", 0.0) + (z.clamp(max=0.0) ** 2).sum(-1)
         side = 1000.0 * ((pos - self.site) * self.a).sum(-1)
         terms["side"] = ((20.0 - side).clamp(min=0.0) ** 2)
         facing = -rot[..., :, 0] if self.type == "handle" else posed.palm_normal
@@ -230,6 +256,15 @@ class _Problem:
         if self.axis is not None and self.type in ("power", "handle", "tripod"):
             centre = posed.pads[:, self.fingers].mean(-2)
             terms["site"] = (1000.0 * ((centre - self.site) @ self.axis)) ** 2
+            if self.oppose_cos is not None and not self.envelop and 0 in self.fingers:
+                # the thumb pushes between the fingers (no twist about the pinch line) and the
+                # pinch line passes through the handle's axis (no roll about the handle)
+                others = posed.pads[:, [f for f in self.fingers if f != 0]].mean(-2)
+                lever = 1000.0 * ((posed.pads[:, 0] - others) @ self.axis)
+                radial = 1000.0 * (posed.pads[:, 0] + others - 2.0 * self.site)
+                radial = radial - (radial @ self.axis)[..., None] * self.axis
+                offset = lever**2 + (radial**2).sum(-1)
+                terms["site"] = terms["site"] + TRIPOD_LEVER_W / _W["site"] * offset
         terms["prior"] = ((q - self.prior) ** 2).sum(-1)
         total = sum((self.pull_w if k == "pull" else _W[k]) * v for k, v in terms.items())
         return total, terms
@@ -263,6 +298,8 @@ def synthesize_grasp(
     squeeze_m: float = 0.001,
     hand_shape: np.ndarray | None = None,
     envelop: bool = False,
+    oppose: bool = False,
+    obstacles: tuple[Obstacle, ...] = (),
 ) -> Grasp:
     """Best of ``n_restarts`` optimised grasps of ``object_name`` with ``grasp_type``.
 
@@ -275,6 +312,10 @@ def synthesize_grasp(
     :param envelop: power grasps only: palm on the surface and the thumb opposing the fingers
         (:data:`ENVELOP_PULL`, :data:`OPPOSITION_COS`); a hollow object is wrapped on the outside
         (:func:`solid_hull`).
+    :param oppose: precision grasps: the thumb opposing the fingers (:data:`TRIPOD_OPPOSITION_COS`),
+        the restarts starting with the fingers across the handle axis.
+    :param obstacles: fixed supports (object name, 4x4 pose in the object frame) the hand keeps
+        clear of, like the table.
     """
     import torch
 
@@ -299,14 +340,14 @@ def synthesize_grasp(
         sdf, target = hull, hull
     q0 = np.clip(0.5 * (SYNERGIES[grasp_type] + SYNERGIES["open"]), *HINGE_LIMITS.T)
     extent = 0.5 * np.abs(hi - lo) @ np.abs(a) + 0.01
-    noms = _tilted_starts(geo, grasp_type, a, axis, site, extent, q0, table)
+    noms = _tilted_starts(geo, grasp_type, a, axis, site, extent, q0, table, oppose)
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny ops: threading only adds overhead
     try:
         q, rotvec, pos, rot0, app = _starts(rng, n_restarts, q0, noms, grasp_type, axis)
         prob = _Problem(geo, sdf, target, grasp_type, fingers, app, site, axis, table, squeeze_m,
-                        envelop)
+                        envelop, oppose, tuple(obstacles))
         q, rotvec, pos, total = _optimise(prob, q, rotvec, pos, rot0, n_iters)
         best = int(np.argmin(total))
         with torch.no_grad():
@@ -314,12 +355,12 @@ def synthesize_grasp(
     finally:
         torch.set_num_threads(threads)
     return _graded(obj.name, grasp_type, geo, q[best].numpy(), rot, pos[best].numpy(), fingers,
-                   app[best].numpy(), world_from_object, start)  # fmt: skip
+                   app[best].numpy(), world_from_object, start, tuple(obstacles))  # fmt: skip
 
 
 def _tilted_starts(geo: HandGeometry, grasp_type: str, a: np.ndarray, axis: np.ndarray | None,
-                   site: np.ndarray, extent: float, q0: np.ndarray, table: np.ndarray | None
-                   ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                   site: np.ndarray, extent: float, q0: np.ndarray, table: np.ndarray | None,
+                   across: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Nominal starts (approach, wrist rotation, wrist position): the approach tilted towards
     the table normal in 15 degree steps until the start hand clears the table by 1 cm; when a
     tilt was needed, the next steeper one too (the optimisation picks)."""
@@ -328,7 +369,7 @@ def _tilted_starts(geo: HandGeometry, grasp_type: str, a: np.ndarray, axis: np.n
     for tilt in np.radians(np.arange(0.0, 76.0, 15.0)):
         side = np.cross(a, up)  # rotating about it by +tilt turns a towards up
         at = a if np.linalg.norm(side) < 1e-6 or tilt == 0 else _unit(_rot_about(side, tilt) @ a)
-        rot = _initial_frame(grasp_type, at, axis)
+        rot = _initial_frame(grasp_type, at, axis, across)
         pos = site + at * (extent + 0.02) - rot @ np.array(_PALM_CENTRE)
         if table is not None and not found:
             posed = geo.pose(pose, rot, pos)
@@ -395,16 +436,18 @@ def _optimise(prob: _Problem, q: Any, rotvec: Any, pos: Any, rot0: Any,
 
 def _graded(object_name: str, grasp_type: str, geo: HandGeometry, hinges: np.ndarray,
             rot: np.ndarray, pos: np.ndarray, fingers: tuple[str, ...], a: np.ndarray,
-            world_from_object: np.ndarray | None, start: float | None) -> Grasp:
+            world_from_object: np.ndarray | None, start: float | None,
+            obstacles: tuple[Obstacle, ...] = ()) -> Grasp:
     """Grasp with metrics checked by the object's own numpy signed distance; ``start``: its
     ``time.perf_counter()`` start (None: time 0)."""
     pose = hinges_to_pose(hinges)
-    m = evaluate_pose(object_name, geo, pose, rot, pos, world_from_object)
+    m = evaluate_pose(object_name, geo, pose, rot, pos, world_from_object, obstacles)
     tips = {f: m["pads_mm"][FINGERS.index(f)] for f in fingers}
     tf = None if world_from_object is None else np.asarray(world_from_object, float)
     elapsed = 0.0 if start is None else time.perf_counter() - start
     return Grasp(object_name, grasp_type, pose, hinges, rot, pos, m["keypoints"], tuple(fingers),
-                 a, m["penetration_mm"], m["table_mm"], tips, elapsed, tf, geo.hand_shape.copy())
+                 a, m["penetration_mm"], m["table_mm"], tips, elapsed, tf, geo.hand_shape.copy(),
+                 tuple(obstacles))
 
 
 def task_object_pose(task_name: str) -> np.ndarray:
@@ -416,13 +459,31 @@ def task_object_pose(task_name: str) -> np.ndarray:
     return tf
 
 
+def task_obstacles(task_name: str) -> tuple[Obstacle, ...]:
+    """The task's fixed "static" objects (the supports a tool rests on) as grasp obstacles:
+    (object name, 4x4 pose in the manipulated object's frame at rest)."""
+    task = get_task(task_name)
+    inv = np.linalg.inv(task_object_pose(task.name))
+    out = []
+    for item in task.objects:
+        if item.role == "static" and not item.free:
+            tf = np.eye(4)
+            tf[:3, :3] = rotations.quat_to_matrix(np.array(item.initial_quat, float))
+            tf[:3, 3] = item.initial_pos
+            out.append((item.object_name, inv @ tf))
+    return tuple(out)
+
+
 def synthesize_task_grasp(task_name: str, rng: np.random.Generator, **kwargs: Any) -> Grasp:
     """:func:`synthesize_grasp` with a task's object, grasp type, approach (converted to the
     object frame) and table; ``kwargs`` go to :func:`synthesize_grasp`."""
     task = get_task(task_name)
     tf = task_object_pose(task.name)
+    kwargs.setdefault("obstacles", task_obstacles(task.name))
     kwargs.setdefault("contact_fingers", _TASK_FINGERS.get(task.name))
     kwargs.setdefault("envelop", task.name in _TASK_ENVELOP)
+    if task.name in _TASK_OPPOSE:
+        kwargs.setdefault("oppose", True)
     approach = tf[:3, :3].T @ np.array(task.approach_dir)
     return synthesize_grasp(task.manipulated.object_name, task.grasp_type, rng, approach,
                             world_from_object=tf, **kwargs)  # type: ignore[arg-type]
@@ -440,11 +501,12 @@ def pregrasp(grasp: Grasp, opening: float = 0.7, backoff_m: float = 0.04,
     for back in np.arange(backoff_m, max_backoff_m + 1e-9, 0.01):
         pos = grasp.wrist_pos + back * grasp.approach_dir
         tf = grasp.world_from_object
-        m = evaluate_pose(grasp.object_name, geo, pose, grasp.wrist_rot, pos, tf)
-        if m["clearance_mm"] >= 1000.0 * margin_m and m["table_mm"] == 0.0:
+        m = evaluate_pose(grasp.object_name, geo, pose, grasp.wrist_rot, pos, tf, grasp.obstacles)
+        if (m["clearance_mm"] >= 1000.0 * margin_m and m["table_mm"] == 0.0
+                and m.get("support_mm", 0.0) == 0.0):
             return _graded(grasp.object_name, grasp.grasp_type, geo, hinges, grasp.wrist_rot, pos,
                            grasp.contact_fingers, grasp.approach_dir, grasp.world_from_object,
-                           None)  # fmt: skip
+                           None, grasp.obstacles)  # fmt: skip
     raise RuntimeError(f"no collision-free pregrasp within {max_backoff_m} m of the grasp")
 
 
@@ -475,6 +537,7 @@ def closure_path(grasp: Grasp, wrist_rel: np.ndarray, hinges: np.ndarray, closed
     if grasp.world_from_object is not None:
         tf = np.asarray(grasp.world_from_object, float)
         table = torch.as_tensor(np.r_[tf[2, :3], tf[2, 3]])
+    obstacles = ObstacleSDF(grasp.obstacles) if grasp.obstacles else None
     rot = torch.as_tensor(np.asarray(wrist_rel)[:, :3, :3])
     pos = torch.as_tensor(np.asarray(wrist_rel)[:, :3, 3])
     nominal = torch.as_tensor(np.asarray(hinges, float))
@@ -495,6 +558,9 @@ def closure_path(grasp: Grasp, wrist_rel: np.ndarray, hinges: np.ndarray, closed
             energy = _W["pen"] * ((clear - margin[:, None]).clamp(max=0.0) ** 2).sum()
             if table is not None:
                 z = 1000.0 * (pts @ table[:3] + table[3] - radii) - 1.0
+                energy = energy + _W["table"] * (z.clamp(max=0.0) ** 2).sum()
+            if obstacles is not None:
+                z = 1000.0 * (obstacles(pts) - radii) - 1.0
                 energy = energy + _W["table"] * (z.clamp(max=0.0) ** 2).sum()
             seq = torch.cat([ends[0], q, ends[1]])
             smooth = ((seq[2:] - 2.0 * seq[1:-1] + seq[:-2]) ** 2).sum()

@@ -291,12 +291,47 @@ def capsule_clearance(
     return obj.signed_distance(pts.reshape(-1, 3)).reshape(len(a), n).min(1) - radii
 
 
+Obstacle = tuple[str, np.ndarray]  # (object name, 4x4 pose in the grasped object's frame)
+
+
+def obstacle_clearance(obstacles: tuple[Obstacle, ...], cap_a: np.ndarray, cap_b: np.ndarray,
+                       radii: np.ndarray) -> float:
+    """Smallest signed clearance (m) of capsules (object frame) from fixed ``obstacles`` (the
+    supports a tool rests on), +inf without obstacles."""
+    out = np.inf
+    for name, pose in obstacles:
+        tf = np.asarray(pose, float)
+        local_a = (np.asarray(cap_a) - tf[:3, 3]) @ tf[:3, :3]
+        local_b = (np.asarray(cap_b) - tf[:3, 3]) @ tf[:3, :3]
+        out = min(out, float(capsule_clearance(get_object(name), local_a, local_b, radii).min()))
+    return out
+
+
+class ObstacleSDF:
+    """Torch signed distance (..., ) of object-frame points to the union of fixed obstacles."""
+
+    def __init__(self, obstacles: tuple[Obstacle, ...]) -> None:
+        self.parts = [(ObjectSDF(get_object(name)), np.asarray(pose, float))
+                      for name, pose in obstacles]
+
+    def __call__(self, points: Any) -> Any:
+        torch = _torch()
+        out = []
+        for sdf, tf in self.parts:
+            rot, t = torch.as_tensor(tf[:3, :3], dtype=points.dtype), torch.as_tensor(
+                tf[:3, 3], dtype=points.dtype)
+            out.append(sdf((points - t) @ rot))
+        return torch.stack(out, -1).min(-1).values
+
+
 def evaluate_pose(object_name: str, geo: HandGeometry, hand_pose: np.ndarray,
                   wrist_rot: np.ndarray, wrist_pos: np.ndarray,
-                  world_from_object: np.ndarray | None = None) -> dict[str, Any]:
+                  world_from_object: np.ndarray | None = None,
+                  obstacles: tuple[Obstacle, ...] = ()) -> dict[str, Any]:
     """Exact-check metrics of a hand pose (object frame): ``clearance_mm`` (smallest capsule
-    clearance from the object, negative inside), ``penetration_mm`` (max over capsules, object
-    and table), ``table_mm``, ``pads_mm`` (5,) pad signed distances, ``keypoints``."""
+    clearance from the object, negative inside), ``penetration_mm`` (max over capsules, object,
+    table and obstacles), ``table_mm``, ``pads_mm`` (5,) pad signed distances, ``keypoints``;
+    with ``obstacles`` (fixed supports, see :func:`obstacle_clearance`) also ``support_mm``."""
     obj = get_object(object_name)
     posed = geo.pose(hand_pose, wrist_rot, wrist_pos)
     a, b = posed.cap_a.numpy(), posed.cap_b.numpy()
@@ -308,6 +343,11 @@ def evaluate_pose(object_name: str, geo: HandGeometry, hand_pose: np.ndarray,
         z = np.minimum(a @ tf[2, :3], b @ tf[2, :3]) + tf[2, 3] - geo.radii
         table = max(0.0, -float(z.min()))
     pads = obj.signed_distance(posed.pads.numpy())
-    return {"clearance_mm": 1000.0 * clearance, "penetration_mm": 1000.0 * max(pen, table),
-            "table_mm": 1000.0 * table, "pads_mm": [float(x) for x in 1000.0 * pads],
-            "keypoints": posed.keypoints.numpy()}
+    out = {"clearance_mm": 1000.0 * clearance, "penetration_mm": 1000.0 * max(pen, table),
+           "table_mm": 1000.0 * table, "pads_mm": [float(x) for x in 1000.0 * pads],
+           "keypoints": posed.keypoints.numpy()}
+    if obstacles:
+        support = max(0.0, -obstacle_clearance(obstacles, a, b, geo.radii))
+        out["support_mm"] = 1000.0 * support
+        out["penetration_mm"] = max(out["penetration_mm"], 1000.0 * support)
+    return out

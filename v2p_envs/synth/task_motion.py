@@ -112,8 +112,11 @@ def _hammer(task: TaskSpec) -> list[Segment]:
 
 def _use_toothbrush(task: TaskSpec) -> list[Segment]:
     init = _initial(task)
-    up = shifted(init, (0, 0, 0.15))
-    axis = _rot(init[1]).apply([1.0, 0.0, 0.0])
+    fwd = _rot(init[1]).apply([1.0, 0.0, 0.0])  # butt -> head, world (tilted: head on the carton)
+    yaw = np.arctan2(fwd[1], fwd[0])
+    level = _quat(Rotation.from_euler("z", yaw))  # held horizontally, bristles up
+    up = (init[0] + np.array([0.0, 0.0, 0.15]), level)
+    axis = _rot(level).apply([1.0, 0.0, 0.0])
     strokes = []
     for k in range(4):
         sign = 1.0 if k % 2 == 0 else -1.0
