@@ -35,12 +35,6 @@ _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _YAW_180 = (0.0, 0.0, 0.0, 1.0)
 _YAW_M45 = (math.cos(math.radians(-22.5)), 0.0, 0.0, math.sin(math.radians(-22.5)))
 _YAW_90 = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
-# The hammer rests face down: its striking face on the table, the handle level with its butt end
-# on a 3.9 cm block (object x 0-0.089 m), so the fingers close under the handle between block and
-# head; its centre of mass lies between the face and the block. Lying flat on its side, the grip left no
-# room under the handle: the fingertip grasp dropped it at the lift. Yaw 180 then roll +90 deg
-# about the handle (object -y, the face, to world -z).
-_FACE_DOWN = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))
 # The toothbrush lies with its head on the top edge of a toothpaste carton (3.5 cm, its long side
 # across the brush) 14 cm from the butt, the butt's lower edge on the table: tilted by asin(0.25)
 # (14.5 deg), its grip 1.3-2.3 cm above the table, where thumb and fingers reach its sides. Lying
@@ -231,9 +225,9 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "hammer", "Hammer", "Hammering",
-        (TaskObject("hammer", "hammer", "manipulated", (0.22, -0.04, 0.055), _FACE_DOWN),
+        (TaskObject("hammer", "hammer", "manipulated", (0.20, -0.10, 0.050), _YAW_180),
          TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False),
-         TaskObject("rest", "tool_rest", "static", (0.1755, -0.04, 0.0), free=False)),
+         TaskObject("rest", "tool_rest", "static", (-0.05, -0.10, 0.0), free=False)),
         "power", _FROM_HAND_SIDE,
         "Grip the hammer handle near its end, lift it, turn it so the striking face points down "
         "above the nail in the board, strike the nail head two or three times with short wrist "

@@ -83,7 +83,7 @@ GRASP_SITES: dict[str, _Site] = {
     "cup": ((0.0, 0.0, 0.06), (0.0, 0.0, 1.0), None),
     "mug": ((0.066, 0.0, 0.051), (0.0, 0.0, 1.0), (25, 26, 27)),
     "brush": ((0.06, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
-    "hammer": ((0.17, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),  # task_motion.HAMMER_GRIP_X
+    "hammer": ((0.08, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
     "toothbrush": ((0.04, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
     "microphone": ((0.0, 0.0, 0.065), (0.0, 0.0, 1.0), (0, 1)),
 }  # fmt: skip
@@ -105,17 +105,16 @@ OPPOSITION_COS = 0.5
 # The other power grasps keep the plain objective: on the microphone it moved the thumb pad 2-4
 # mm off the surface and its replay became fragile; on the cup the thumb could not reach the
 # body's side (5-20 mm off), see the closing report of issue 4.
-_TASK_ENVELOP = frozenset({"use_brush", "hammer"})
+_TASK_ENVELOP = frozenset({"use_brush"})
 # Opposed precision grasps (``oppose=True``, tripod/pinch): the thumb pad's surface normal within
 # acos(TRIPOD_OPPOSITION_COS) of the opposite of the fingers' mean normal, weighted
 # ``TRIPOD_OPPOSITION_W`` (instead of ``_W["oppose"]``), so that the squeeze forces of thumb and
 # fingers cancel. The toothbrush's unconstrained tripod put the thumb on the butt's corner and
 # index and middle on one side: the squeeze pushed the 18 g handle out of the grasp at the lift.
 TRIPOD_OPPOSITION_COS = 0.97
-POWER_OPPOSITION_COS = 0.8  # the same for an enveloping power grasp with ``oppose=True``
-STRICT_OPPOSITION_W = 3000.0
+TRIPOD_OPPOSITION_W = 3000.0
 TRIPOD_LEVER_W = 1.0  # weight of the pinch line's offsets from the handle's axis (mm^-2)
-_TASK_OPPOSE = frozenset({"use_toothbrush", "hammer"})
+_TASK_OPPOSE = frozenset({"use_toothbrush"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,10 +206,8 @@ class _Problem:
         self.envelop = envelop and grasp_type == "power"
         self.pull_w = ENVELOP_PULL if self.envelop else _W["pull"]
         self.obstacles = ObstacleSDF(obstacles) if obstacles else None
-        self.oppose_w = STRICT_OPPOSITION_W if oppose else _W["oppose"]
-        self.oppose_cos = (None if not (oppose or self.envelop) else OPPOSITION_COS
-                           if not oppose else POWER_OPPOSITION_COS if self.envelop
-                           else TRIPOD_OPPOSITION_COS)
+        self.oppose_cos = OPPOSITION_COS if self.envelop else (TRIPOD_OPPOSITION_COS if oppose
+                                                               else None)
 
     def _normals(self, pts: Any) -> Any:
         """Outward unit normals (..., 3) of the object's surface near points (..., 3): central
@@ -243,7 +240,8 @@ class _Problem:
             others = others / (others.norm(dim=-1, keepdim=True) + 1e-9)
             cos = (normals[..., 0, :] * others).sum(-1)
             terms["oppose"] = (cos + self.oppose_cos).clamp(min=0.0) ** 2
-            terms["oppose"] = terms["oppose"] * (self.oppose_w / _W["oppose"])
+            if not self.envelop:
+                terms["oppose"] = terms["oppose"] * (TRIPOD_OPPOSITION_W / _W["oppose"])
         if self.table is not None:
             z = 1000.0 * (pts @ self.table[:3] + self.table[3] - radii) - 1.0  # 1 mm clearance
             terms["table"] = (z.clamp(max=0.0) ** 2).sum(-1)
@@ -258,7 +256,7 @@ class _Problem:
         if self.axis is not None and self.type in ("power", "handle", "tripod"):
             centre = posed.pads[:, self.fingers].mean(-2)
             terms["site"] = (1000.0 * ((centre - self.site) @ self.axis)) ** 2
-            if self.oppose_cos is not None and self.type != "power" and 0 in self.fingers:
+            if self.oppose_cos is not None and not self.envelop and 0 in self.fingers:
                 # the thumb pushes between the fingers (no twist about the pinch line) and the
                 # pinch line passes through the handle's axis (no roll about the handle)
                 others = posed.pads[:, [f for f in self.fingers if f != 0]].mean(-2)
