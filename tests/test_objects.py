@@ -29,6 +29,7 @@ REALISTIC = {
     "toothbrush": ((0.01, 0.03), (0.17, 0.2)),
     "microphone": ((0.2, 0.4), (0.15, 0.2)),
     "board": ((0.1, 0.4), (0.14, 0.2)),
+    "toothpaste": ((0.05, 0.2), (0.14, 0.2)),
 }
 # Objects of one material: MuJoCo's centre of mass must match the uniform-density mesh's.
 UNIFORM = ("block", "cup", "mug", "orange", "plate", "bowl", "glass")

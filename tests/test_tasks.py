@@ -112,11 +112,20 @@ def test_layout_on_table_near_origin_without_overlaps(key: str) -> None:
         assert vertices[:, 2].min() == pytest.approx(0.0, abs=5e-4), tobj.name  # on the table
         assert np.linalg.norm(vertices[:, :2], axis=1).max() < 0.35, tobj.name
         assert np.linalg.norm(tobj.initial_pos[:2]) <= 0.3
-        w, x, y, _ = tobj.initial_quat  # upright: a yaw about z only
-        assert x == y == 0.0 and tobj.initial_pos[2] == pytest.approx(obj.rest_height)
-        placed.append((tobj.name, obj.fcl_objects(pose)))
-    for (name_a, a), (name_b, b) in itertools.combinations(placed, 2):
-        assert _min_distance(a, b) > 0.02, (name_a, name_b)  # room for the fingers
+        placed.append((tobj, obj.fcl_objects(pose)))
+    for (ta, a), (tb, b) in itertools.combinations(placed, 2):
+        gap = _min_distance(a, b)
+        if "static" in (ta.role, tb.role) and gap < 1e-3:  # resting on a support (a tool rest)
+            assert gap > -5e-4, (ta.name, tb.name)
+        else:
+            assert gap > 0.02, (ta.name, tb.name)  # room for the fingers
+    for tobj, fcl_objs in placed:
+        supports = [b for t, b in placed if t is not tobj and t.role == "static"
+                    and _min_distance(fcl_objs, b) < 1e-3]
+        if not supports:  # upright on the table: a yaw about z only
+            w, x, y, _ = tobj.initial_quat
+            obj = get_object(tobj.object_name)
+            assert x == y == 0.0 and tobj.initial_pos[2] == pytest.approx(obj.rest_height)
     # The manipulated object starts on the hand's side (x > 0, y < 0) of the table.
     x, y, _ = task.manipulated.initial_pos
     assert x > 0.0 and y < 0.0
@@ -152,8 +161,10 @@ def test_scene_compiles_and_settles_without_contacts_between_objects(key: str) -
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     table = model.geom("table").id
-    for contact in data.contact[: data.ncon]:
-        assert table in (contact.geom1, contact.geom2)
+    supports = {model.body(o.name).id for o in task.objects if o.role == "static"}
+    for contact in data.contact[: data.ncon]:  # on the table, or on a support (a tool rest)
+        bodies = {model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]}
+        assert table in (contact.geom1, contact.geom2) or bodies & supports
     start = data.xpos.copy()
     mujoco.mj_step(model, data, nstep=250)
     np.testing.assert_allclose(data.xpos, start, atol=2e-3)

@@ -328,8 +328,7 @@ _BRISTLE = {"rgba": (0.15, 0.12, 0.1, 1.0), "friction": _fr(0.6)}
 # bowl 15 x 6.5 cm; drinking glass 7 x 11 cm ~250 g; hand (dust) brush 27 cm ~150 g; 16 oz claw
 # hammer 0.33 m, 454 g steel head + hickory handle ~0.6 kg; manual toothbrush 19 cm ~18 g; Shure
 # SM58-like microphone 162 mm, 298 g (datasheet); pine board with a nail as the hammering target;
-# supports the tools rest on so that the hand can close around their grips: a pine 2x4 offcut
-# (38 x 89 mm section, 15 cm) ~0.23 kg, a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg.
+# a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg, the toothbrush's rest (its head on the carton).
 # Sliding friction by material: wood/ceramic 0.5, glass/plastic/steel 0.4, peel 0.8, grips 0.6-0.7.
 # fmt: off
 _CATALOGUE: tuple[ObjectDef, ...] = (
@@ -381,8 +380,6 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
                         _cyl(0.0015, 0.015, (0, 0, 0.03), 7850, **_STEEL),            # nail shank
                         _cyl(0.0045, 0.00075, (0, 0, 0.045), 7850, **_STEEL)),        # nail head
               0.2, _fr(0.5), (0.85, 0.7, 0.5, 1.0), "pine board 16 x 10 x 2.5 cm with a nail"),
-    ObjectDef("tool_rest", (_box((0.075, 0.0445, 0.019), (0, 0, 0.019), 450),), 0.23, _fr(0.5),
-              (0.55, 0.42, 0.3, 1.0), "pine 2x4 offcut 15 x 8.9 x 3.8 cm lying flat"),
     ObjectDef("toothpaste", (_box((0.08, 0.0225, 0.0175), (0, 0, 0.0175), 300),), 0.13,
               _fr(0.4), (0.9, 0.92, 0.95, 1.0), "toothpaste carton 16 x 4.5 x 3.5 cm"),
 )

@@ -225,9 +225,8 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "hammer", "Hammer", "Hammering",
-        (TaskObject("hammer", "hammer", "manipulated", (0.20, -0.10, 0.050), _YAW_180),
-         TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False),
-         TaskObject("rest", "tool_rest", "static", (-0.05, -0.10, 0.0), free=False)),
+        (TaskObject("hammer", "hammer", "manipulated", (0.20, -0.10, 0.012), _YAW_180),
+         TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False)),
         "power", _FROM_HAND_SIDE,
         "Grip the hammer handle near its end, lift it, turn it so the striking face points down "
         "above the nail in the board, strike the nail head two or three times with short wrist "
@@ -240,9 +239,9 @@ _TASKS: tuple[TaskSpec, ...] = (
          TaskObject("toothpaste", "toothpaste", "static", (_TB_CARTON_X, -0.06, 0.0), _YAW_90,
                     free=False)),
         "tripod", _FROM_ABOVE,
-        "Pick the toothbrush up by its handle between thumb, index and middle finger, raise it "
-        "to about 0.25 m, hold it horizontally with the bristles sideways and make small brushing "
-        "strokes (about 1.5 cm, a few per second), then put it back down.",
+        "Pick the toothbrush (lying with its head on a toothpaste carton) up by its handle, the "
+        "thumb opposing index and middle finger, raise it about 15 cm, level it and make small "
+        "brushing strokes (about 2 cm, a few per second), then put it back on the carton.",
     ),
     TaskSpec(
         "hold_microphone", "HoldMicrophone", "Holding Microphone",
