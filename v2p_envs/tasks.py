@@ -34,6 +34,14 @@ SUCCESS_ROT_RAD = math.radians(30.0)
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _YAW_180 = (0.0, 0.0, 0.0, 1.0)
 _YAW_M45 = (math.cos(math.radians(-22.5)), 0.0, 0.0, math.sin(math.radians(-22.5)))
+_YAW_90 = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+# The toothbrush lies with its head on the top edge of a toothpaste carton (3.5 cm, its long side
+# across the brush) 14 cm from the butt, the butt's lower edge on the table: tilted by asin(0.25)
+# (14.5 deg), its grip 1.3-2.3 cm above the table, where thumb and fingers reach its sides. Lying
+# flat, its 11 mm handle left no room for the thumb's side (only the edges: the grip rolled it).
+_TB_TILT = math.asin(0.035 / 0.14)
+_TB_QUAT = (0.0, math.sin(_TB_TILT / 2.0), 0.0, math.cos(_TB_TILT / 2.0))  # yaw 180, head up
+_TB_CARTON_X = 0.12 - (0.14 * math.cos(_TB_TILT) + 0.0055 * math.sin(_TB_TILT)) - 0.0225
 
 
 class UnknownTaskError(ValueError):
@@ -226,11 +234,14 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "use_toothbrush", "UseToothbrush", "Using Toothbrush",
-        (TaskObject("toothbrush", "toothbrush", "manipulated", (0.12, -0.06, 0.0055), _YAW_180),),
+        (TaskObject("toothbrush", "toothbrush", "manipulated",
+                    (0.12, -0.06, 0.0055 * math.cos(_TB_TILT)), _TB_QUAT),
+         TaskObject("toothpaste", "toothpaste", "static", (_TB_CARTON_X, -0.06, 0.0), _YAW_90,
+                    free=False)),
         "tripod", _FROM_ABOVE,
-        "Pick the toothbrush up by its handle between thumb, index and middle finger, raise it "
-        "to about 0.25 m, hold it horizontally with the bristles sideways and make small brushing "
-        "strokes (about 1.5 cm, a few per second), then put it back down.",
+        "Pick the toothbrush (lying with its head on a toothpaste carton) up by its handle, the "
+        "thumb opposing index and middle finger, raise it about 15 cm, level it and make small "
+        "brushing strokes (about 2 cm, a few per second), then put it back on the carton.",
     ),
     TaskSpec(
         "hold_microphone", "HoldMicrophone", "Holding Microphone",
