@@ -210,7 +210,7 @@ class GraspModel:
         n = -normals_out  # the finger pushes into the object
         helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
         t1 = _cross(n, np.broadcast_to(helper, n.shape))
-        t1 /= np.sqrt((t1 * t1).sum(1, keepdims=True))
+        t1 /= np.maximum(np.sqrt((t1 * t1).sum(1, keepdims=True)), 1e-12)  # n = 0: no normal
         t2 = _cross(n, t1)
         c, s = self._cone[:, 0], self._cone[:, 1]
         edges = n[:, None] + self.cfg.mu * (c[None, :, None] * t1[:, None]
@@ -232,6 +232,36 @@ class GraspModel:
     def energy(self, grasp: np.ndarray, lam: np.ndarray) -> float:
         r = lam @ grasp.T + self.wrenches
         return float((r * r).sum())
+
+    def energy_grad(self, pts: np.ndarray, normals_out: np.ndarray, lam: np.ndarray
+                    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """E_ge with the forces ``lam`` held, and its gradients (C, 3) with respect to the contact
+        points and the outward normals (the same cone frames as :meth:`grasp_map`)."""
+        mu = self.cfg.mu
+        n = -normals_out
+        helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        u = _cross(n, np.broadcast_to(helper, n.shape))
+        un = np.maximum(np.sqrt((u * u).sum(1, keepdims=True)), 1e-12)
+        t1 = u / un
+        t2 = _cross(n, t1)
+        lam = lam.reshape(len(lam), len(pts), -1)  # (J, C, E)
+        a, b, c = lam.sum(-1), lam @ self._cone[:, 0], lam @ self._cone[:, 1]
+        f = a[..., None] * n + mu * (b[..., None] * t1 + c[..., None] * t2)  # (J, C, 3)
+        arm = pts - self.com
+        r_f = f.sum(1) + self.wrenches[:, :3]
+        r_t = _cross(np.broadcast_to(arm, f.shape), f).sum(1) + self.wrenches[:, 3:]
+        energy = float((r_f * r_f).sum() + (r_t * r_t).sum())
+        g = 2.0 * (r_f[:, None] + _cross(np.broadcast_to(r_t[:, None], f.shape),
+                                         np.broadcast_to(arm, f.shape)))  # dE/df (J, C, 3)
+        d_arm = 2.0 * _cross(f, np.broadcast_to(r_t[:, None], f.shape)).sum(0)
+        va, vb, vc = ((w[..., None] * g).sum(0) for w in (a, b, c))
+
+        def vjp_t1(v: np.ndarray) -> np.ndarray:  # v^T d t1 / d n
+            pv = v - (v * t1).sum(1, keepdims=True) * t1
+            return _cross(helper, pv) / un
+
+        d_n = va + mu * (vjp_t1(vb) + _cross(t1, vc) + vjp_t1(_cross(vc, n)))
+        return energy, d_arm, -d_n
 
 
 @dataclass
@@ -281,17 +311,19 @@ def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = 
 
     x = x_ref.copy() if x_init is None else np.asarray(x_init, float).copy()
     j0, e0, d0, _, _ = terms(x_ref, None)
-    x, iterations = _distance_pass(gm, x_ref, x, links, floor, weight, scale, bounds)
+    couple = _coupling_matrix(gm.hand, len(x_ref))
+    x, iterations = _distance_pass(gm, x_ref, x, links, floor, weight, scale, bounds, couple)
     j_prev = np.inf
     while iterations < cfg.max_iter:
         _, e_now, d_now, _, lam = terms(x, None)  # the force QP, re-solved every qp_interval
         if cfg.w_ge * e_now < cfg.closure_tol and d_now.min() >= floor - 1e-4:
             break  # force closure without deep penetration: the rest would only trade mm
 
-        def fun(u: np.ndarray, lam=lam) -> float:
-            return terms(_couple(gm.hand, x_ref + u * scale), lam)[0]
+        def fun(u: np.ndarray, lam=lam) -> tuple[float, np.ndarray]:
+            return _objective_grad(gm, _couple(gm.hand, x_ref + u * scale), x_ref, links, lam,
+                                   floor, weight, couple, scale)
 
-        res = minimize(fun, (x - x_ref) / scale, method="L-BFGS-B", bounds=bounds,
+        res = minimize(fun, (x - x_ref) / scale, jac=True, method="L-BFGS-B", bounds=bounds,
                        options={"maxiter": cfg.qp_interval, "maxls": cfg.inner_iter,
                                 "ftol": cfg.tol, "gtol": 1e-9})
         x = _couple(gm.hand, x_ref + res.x * scale)
@@ -305,9 +337,36 @@ def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = 
     return RepairResult(x, j0, j1, e0, e1, d0, d1, iterations)
 
 
+def _coupling_matrix(hand: object, n_x: int) -> np.ndarray:
+    """(n_x, n_x) Jacobian of :func:`_couple` (mimic joints are affine in their masters)."""
+    eye = np.eye(n_x)
+    zero = _couple(hand, np.zeros(n_x))
+    return np.stack([_couple(hand, e) - zero for e in eye], axis=1)
+
+
+def _objective_grad(gm: GraspModel, x: np.ndarray, x_ref: np.ndarray, links: list[int],
+                    lam: np.ndarray, floor: float, weight: np.ndarray, couple: np.ndarray,
+                    scale: np.ndarray) -> tuple[float, np.ndarray]:
+    """J at x with the forces held, and its analytic gradient in the scaled variables. The
+    contact points are treated as fixed to their links over a step (exact for the distances by
+    the envelope theorem; for E_ge it drops the points' sliding on the link surfaces)."""
+    cfg = gm.cfg
+    d, p, n = gm.contacts(x, links)
+    e, d_p, d_n = gm.energy_grad(p, n, lam)
+    d_p = d_p + np.einsum("cab,ca->cb", gm.last_dn, d_n)  # normals turn as the points move
+    dx = x - x_ref
+    pen = np.minimum(d - floor, 0.0)
+    j = (cfg.w_ge * e + cfg.w_dist * float(((d - cfg.d) ** 2).sum())
+         + cfg.w_ref * float((weight * dx * dx).sum()) + _W_PEN * float((pen * pen).sum()))
+    per_point = (2 * (cfg.w_dist * (d - cfg.d) + _W_PEN * pen))[:, None] * n + cfg.w_ge * d_p
+    g = sum(per_point[c] @ gm.point_jacobian(k, p[c]) for c, k in enumerate(links))
+    g = g + 2 * cfg.w_ref * weight * dx
+    return j, (couple.T @ g) * scale
+
+
 def _distance_pass(gm: GraspModel, x_ref: np.ndarray, x: np.ndarray, links: list[int],
-                   floor: float, weight: np.ndarray, scale: np.ndarray, bounds: list
-                   ) -> tuple[np.ndarray, int]:
+                   floor: float, weight: np.ndarray, scale: np.ndarray, bounds: list,
+                   couple: np.ndarray) -> tuple[np.ndarray, int]:
     """J without the grasp energy (distance, penetration and reference terms), with its analytic
     gradient: d dist_i / dx = n_i . J_i(p_i) (outward object normal at the contact point, the
     point's Jacobian on its hand link). Most unstable retargeted frames already reach closure in
@@ -317,8 +376,6 @@ def _distance_pass(gm: GraspModel, x_ref: np.ndarray, x: np.ndarray, links: list
     from scipy.optimize import minimize
 
     cfg = gm.cfg
-    eye = np.eye(len(x_ref))
-    couple = np.stack([_couple(gm.hand, e) - _couple(gm.hand, 0 * e) for e in eye], axis=1)
 
     def fun_grad(u: np.ndarray) -> tuple[float, np.ndarray]:
         xx = _couple(gm.hand, x_ref + u * scale)

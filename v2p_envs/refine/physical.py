@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from threadpoolctl import threadpool_limits
 
 from ..demo import RobotDemo
 from ..sim.floating_base import wrist_pose_from_qpos, wrist_qpos_from_pose
@@ -115,7 +116,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
                 init = robot.qpos[f].copy()
                 init[:6] = _apply_delta(obj, robot.qpos[f, :6], prev[0])
                 init[6:] += prev[1]
-            res = repair_frame(gm, robot.qpos[f], init)
+            with threadpool_limits(limits=1, user_api="blas"):  # tiny solves: threads only cost
+                res = repair_frame(gm, robot.qpos[f], init)
             dw = _object_delta(obj, _wrist_matrix(robot.qpos[f, :6]), _wrist_matrix(res.x[:6]))
             dj = res.x[6:] - robot.qpos[f, 6:]
             key_dw.append(dw)
