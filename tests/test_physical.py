@@ -29,12 +29,17 @@ def _lifted_frame(robot) -> int:
 def test_stability_tells_a_holding_grasp_from_an_open_hand(orange_arti):
     f = _lifted_frame(orange_arti)
     held = validate(orange_arti, frames=np.array([f]))
-    assert held.stable.all() and held.drift_pos_m[0] < 0.01
+    assert held.stable.all() and held.drift_pos_m[0] < held_tol(held)
+    assert held.seated_pose.shape == (1, 7) and held.seat_pos_m[0] < 0.02
     opened = orange_arti.qpos.copy()
     opened[:, 6:] = load_hand("arti_mano").neutral_qpos
     loose = orange_arti.replace(qpos=opened, target_qpos=opened)
     dropped = validate(loose, frames=np.array([f]))
     assert not dropped.stable.any() and dropped.drift_pos_m[0] > 0.03  # it falls
+
+
+def held_tol(report) -> float:
+    return 0.005  # StabilityConfig.tol_pos_m: the hold phase drift bound
 
 
 def _grasp_model(task: str = "place_orange", hand: str = "allegro"):
@@ -80,11 +85,61 @@ def test_refine_physical_makes_unstable_frames_hold_and_keeps_the_rest():
     assert q["stable_fraction_before"] < 0.5 < 0.9 < q["stable_fraction_after"]
     changed = np.flatnonzero(np.abs(out.qpos - robot.qpos).max(1) > 1e-12)
     unstable = np.array(out.history[-1]["unstable_before"])
-    assert len(changed) and np.isin(changed, np.arange(unstable.min() - cfg.blend_frames,
-                                                       unstable.max() + cfg.blend_frames + 1)).all()
+    repaired = np.arange(unstable.min() - cfg.blend_frames, unstable.max() + cfg.blend_frames + 1)
+    table = np.array(out.history[-1]["table_frames"], int)
+    assert len(changed) and np.isin(changed, np.union1d(repaired, table)).all()
+    assert q["max_table_penetration_after_m"] <= 1e-4 <= q["max_table_penetration_before_m"]
     step_before = np.abs(np.diff(robot.qpos[:, 6:], axis=0)).max()
     step_after = np.abs(np.diff(out.qpos[:, 6:], axis=0)).max()
     assert step_after < step_before + 0.1  # no jumps at the run boundaries
     np.testing.assert_allclose(out.control_qpos - out.qpos, robot.control_qpos - robot.qpos,
                                atol=1e-9)  # the squeeze offset is kept
     assert out.history[-1]["stage"] == "refine_physical"
+
+
+def test_energy_gradient_matches_finite_differences():
+    gm, robot, f = _grasp_model()
+    d, p, n = gm.contacts(robot.qpos[f], list(range(len(gm.geoms))))
+    links = [k for k in range(len(gm.geoms)) if d[k] <= gm.cfg.contact_radius_m]
+    d, p, n = gm.contacts(robot.qpos[f], links)
+    lam = gm.solve_forces(gm.grasp_map(p, n))
+    e, d_p, d_n = gm.energy_grad(p, n, lam)
+    assert e == pytest.approx(gm.energy(gm.grasp_map(p, n), lam), rel=1e-9)
+    rng, h = np.random.default_rng(0), 1e-6
+    for which, grad in ((0, d_p), (1, d_n)):
+        v = rng.normal(size=p.shape)
+        args = [[p, n], [p, n]]
+        args[0][which] = args[0][which] + h * v
+        args[1][which] = args[1][which] - h * v
+        fd = (gm.energy(gm.grasp_map(*args[0]), lam) - gm.energy(gm.grasp_map(*args[1]), lam))
+        assert fd / (2 * h) == pytest.approx(float((grad * v).sum()), rel=1e-4, abs=1e-6)
+
+
+def test_table_clearance_lifts_every_link_and_keeps_the_grasp():
+    from v2p_envs.refine.table_clearance import clear_table, table_violation
+
+    robot = load_reference("place_orange", "xhand")  # retargeted links 6 mm into the table
+    spec = get_task("place_orange")
+    k = list(robot.object_names).index(spec.manipulated.name)
+    gm = GraspModel(load_hand("xhand"), get_object(spec.manipulated.object_name),
+                    robot.object_pose[0, k], ForceClosureConfig())
+    f = next(int(f) for f in contact_frames(robot) if table_violation(gm, robot.qpos[f]) > 0.005)
+    gm.set_object_pose(robot.object_pose[f, k])
+    d_ref, _, _ = gm.contacts(robot.qpos[f], list(range(len(gm.geoms))))
+    x = clear_table(gm, robot.qpos[f])
+    assert table_violation(gm, x) <= 1e-4
+    d_new, _, _ = gm.contacts(x, list(range(len(gm.geoms))))
+    near = d_ref <= gm.cfg.contact_radius_m
+    kept = np.maximum(d_ref[near], -gm.cfg.max_penetration_m)
+    assert np.abs(d_new[near] - kept).max() < 0.003  # the grasp's contacts stay contacts
+    lo, hi = gm.hand.joint_limits.T
+    assert (x[6:] >= lo - 1e-9).all() and (x[6:] <= hi + 1e-9).all()
+
+
+def test_refine_physical_rejects_bad_input():
+    from v2p_envs.demo import HumanDemo
+    from v2p_envs.paths import data_dir
+
+    human = HumanDemo.load(data_dir("trajectories") / "place_orange" / "human_gt.npz")
+    with pytest.raises(TypeError, match="RobotDemo"):
+        refine_physical(human)

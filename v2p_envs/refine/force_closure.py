@@ -108,19 +108,18 @@ class GraspModel:
         self.qadr = np.array([self.model.jnt_qposadr[self.model.joint(n).id] for n in names])
         self.dadr = np.array([self.model.jnt_dofadr[self.model.joint(n).id] for n in names])
         self.geoms, self.shapes = [], []
+        # a root body that is not the palm (Shadow's forearm) has no collisions in the scene
+        stub = (self.model.body(hand.root_body).id if hand.root_body != hand.palm_body else -1)
         for g in range(self.model.ngeom):
             if self.model.geom_contype[g] == 0 and self.model.geom_conaffinity[g] == 0:
+                continue
+            if self.model.geom_bodyid[g] == stub:
                 continue
             shape = _fcl_shape(self.model, g)
             if shape is not None:
                 self.geoms.append(g)
                 self.shapes.append(fcl.CollisionObject(shape, fcl.Transform()))
-        from ..rotations import quat_to_matrix
-
-        self.obj_rot = np.asarray(quat_to_matrix(object_pose[3:]))
-        self.obj_pos = np.asarray(object_pose[:3], float)
-        self.obj_prims = object_def.fcl_objects((self.obj_pos, object_pose[3:]))
-        self.com = self.obj_pos + self.obj_rot @ np.asarray(object_def.center_of_mass())
+        self.set_object_pose(object_pose)
         rng = np.random.default_rng(cfg.seed)
         f = rng.normal(size=(cfg.n_wrenches, 3))
         tau = rng.normal(size=(cfg.n_wrenches, 3))
@@ -138,6 +137,15 @@ class GraspModel:
                                         self._h * (eye[:, None] + eye[None]).reshape(-1, 3)])
         self._creq = fcl.CollisionRequest(enable_contact=True, num_max_contacts=1)
         self._dreq = fcl.DistanceRequest(enable_nearest_points=True)
+
+    def set_object_pose(self, object_pose: np.ndarray) -> None:
+        """Move the object (position + wxyz quaternion); the hand model is kept."""
+        from ..rotations import quat_to_matrix
+
+        self.obj_rot = np.asarray(quat_to_matrix(object_pose[3:]))
+        self.obj_pos = np.asarray(object_pose[:3], float)
+        self.obj_prims = self.obj.fcl_objects((self.obj_pos, object_pose[3:]))
+        self.com = self.obj_pos + self.obj_rot @ np.asarray(self.obj.center_of_mass())
 
     # ------------------------------------------------------------------ geometry
     def set_qpos(self, x: np.ndarray) -> None:

@@ -1,5 +1,7 @@
 """C2 physical refinement of a RobotDemo: validate every contact frame, repair the unstable ones.
 
+0. Table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
+   is lifted clear with the smallest change (retargeting does not see the table).
 1. :func:`~.stability.validate` the contact frames (hold the frame's PD targets under gravity).
 2. Unstable frames come in runs (a grasp that cannot hold fails for its whole hold). In each run,
    keyframes (every ``keyframe_stride``-th frame and the last) are repaired by force-closure
@@ -14,8 +16,9 @@
    the validation's seated pose S_f gives the world correction O_f S_f^-1, which moved onto the
    hand (as an object-frame wrist change, median-filtered over 5 frames) makes the object seat
    where the reference has it; up to ``seat_iterations`` rounds, a round kept only if it raises
-   the stable fraction. Measured on HoldMicrophone-Inspire after force closure: stable 7% ->
-   55% in three rounds (seat offset median 24 -> 7 mm).
+   the stable fraction. Off by default: on HoldMicrophone-Inspire it raised the stable frames
+   from 2% to 66% (seat offset median 24 -> 7 mm), but the zero-residual replay got shorter
+   (111 -> 50 steps: the shifted wrist meets the object during the closure on the table).
 5. The frames are validated again; both reports go into ``quality["physical"]``.
 """
 
@@ -40,8 +43,10 @@ class PhysicalConfig:
     force_closure: ForceClosureConfig = field(default_factory=ForceClosureConfig)
     keyframe_stride: int = 6
     blend_frames: int = 3
-    seat_iterations: int = 3
+    seat_iterations: int = 0  # seat compensation: off by default (module docstring, step 4)
     seat_filter: int = 5
+    clear_table: bool = True
+    table_margin_m: float = 0.001
 
 
 def _runs(frames: np.ndarray) -> list[np.ndarray]:
@@ -89,6 +94,9 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     from ..objects import get_object
     from ..tasks import get_task
 
+    if not isinstance(robot, RobotDemo):
+        raise TypeError(f"refine_physical needs a RobotDemo (retargeted reference), got "
+                        f"{type(robot).__name__}; retarget a HumanDemo first")
     cfg = config or PhysicalConfig()
     t0 = time.perf_counter()
     core = _core(robot)
@@ -97,12 +105,21 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     k_obj = list(robot.object_names).index(task.manipulated.name)
     hand = load_hand(robot.hand, side=robot.side)
     obj_def = get_object(task.manipulated.object_name)
+    original = robot
+    table_frames: list[int] = []
+    gm_table = GraspModel(hand, obj_def, robot.object_pose[0, k_obj], cfg.force_closure)
+    table_before = _max_table_depth(robot, gm_table)
+    if cfg.clear_table and table_before > 0.0:
+        robot, table_frames = _cleared(robot, gm_table, k_obj, cfg)
+    checked = before
+    if table_frames:
+        checked = validate(robot, cfg.stability, frames=before.contact_frames, core=core)
     n_t, n_x = robot.n_frames, robot.qpos.shape[1]
     delta_wrist = np.zeros((n_t, 6))  # object-frame wrist correction
     delta_joint = np.zeros((n_t, n_x - 6))
     weight = np.zeros(n_t)  # 1 inside a repaired run, ramps outside
     repairs = []
-    runs = _runs(before.unstable_frames)
+    runs = _runs(checked.unstable_frames)
     keyframes = [np.unique(np.append(r[:: cfg.keyframe_stride], r[-1])) for r in runs]
     bar = tqdm(total=sum(len(k) for k in keyframes), desc=f"C2 {robot.task}/{robot.hand}",
                disable=not progress)
@@ -164,10 +181,18 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         if trial_report.stable_fraction <= after.stable_fraction:
             break
         refined, after, seat_rounds = trial, trial_report, seat_rounds + 1
+    if cfg.clear_table and len(repairs):  # the repairs do not see the table: clear it again
+        refined, again = _cleared(refined, gm_table, k_obj, cfg)
+        if again:
+            table_frames = sorted(set(table_frames) | set(again))
+            after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
     refined = _refresh_sites(refined, hand)
     elapsed = time.perf_counter() - t0
     quality = {
         "stable_fraction_before": before.stable_fraction,
+        "stable_fraction_table_cleared": checked.stable_fraction,
+        "table_cleared_frames": len(table_frames),
+        "max_table_penetration_before_m": table_before,
         "stable_fraction_after": after.stable_fraction,
         "contact_frames": int(len(before.contact_frames)),
         "repaired_frames": int((weight >= 1.0).sum()),
@@ -179,11 +204,43 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
                                               default=0.0)),
         "time_s": elapsed,
     }
-    history = {"config": asdict(cfg), "repairs": repairs,
+    history = {"config": asdict(cfg), "repairs": repairs, "table_frames": table_frames,
                "unstable_before": before.unstable_frames.tolist(),
                "unstable_after": after.unstable_frames.tolist()}
-    out = refined.replace(quality={**robot.quality, "physical": quality})
+    quality["max_table_penetration_after_m"] = _max_table_depth(refined, gm_table)
+    out = refined.replace(quality={**original.quality, "physical": quality})
     return out.with_history("refine_physical", **history)
+
+
+def _cleared(robot: RobotDemo, gm: GraspModel, k_obj: int, cfg: PhysicalConfig
+             ) -> tuple[RobotDemo, list[int]]:
+    """Step 0: every frame with a hand link below the table re-solved by
+    :func:`~.table_clearance.clear_table`, warm-started from the previous such frame."""
+    from .table_clearance import clear_table, table_violation
+
+    qpos = robot.qpos.copy()
+    frames, prev = [], None
+    for f in range(robot.n_frames):
+        if table_violation(gm, robot.qpos[f]) <= 0.0:
+            prev = None
+            continue
+        gm.set_object_pose(robot.object_pose[f, k_obj])
+        init = None if prev is None else robot.qpos[f] + prev
+        with threadpool_limits(limits=1, user_api="blas"):
+            qpos[f] = clear_table(gm, robot.qpos[f], cfg.table_margin_m, init)
+        prev = qpos[f] - robot.qpos[f]
+        frames.append(f)
+    if not frames:
+        return robot, frames
+    target = qpos + (robot.control_qpos - robot.qpos)  # the squeeze offset is kept
+    return robot.replace(qpos=qpos, target_qpos=target), frames
+
+
+def _max_table_depth(robot: RobotDemo, gm: GraspModel) -> float:
+    """Deepest hand link below the table top over all frames (m)."""
+    from .table_clearance import table_violation
+
+    return max(table_violation(gm, x) for x in robot.qpos)
 
 
 def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
