@@ -26,6 +26,12 @@ from .randomize import Randomization, apply_randomization
 from .reference_bank import ReferenceBank
 from .termination import GRACE_STEPS, Curriculum, exceeded, thresholds
 
+
+def _clip(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.ndarray:
+    """np.clip without its Python dispatch (~10 us a call, four calls an env step)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-start included)
 # Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
 # joint (actuator control) ranges. Wide enough for every shipped reference (tests check).
@@ -88,7 +94,7 @@ def _rot6(rot: np.ndarray) -> np.ndarray:
 
 def _angle(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
     cos = 0.5 * (np.einsum("...ij,...ij->...", rot_a, rot_b) - 1.0)
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    return np.arccos(_clip(cos, -1.0, 1.0))
 
 
 def object_rotation_error(rot: np.ndarray, ref: np.ndarray, symmetry: str) -> np.ndarray:
@@ -96,7 +102,7 @@ def object_rotation_error(rot: np.ndarray, ref: np.ndarray, symmetry: str) -> np
     if symmetry == "spherical":
         return np.zeros(rot.shape[:-2])
     if symmetry == "axial_z":
-        return np.arccos(np.clip((rot[..., :, 2] * ref[..., :, 2]).sum(-1), -1.0, 1.0))
+        return np.arccos(_clip((rot[..., :, 2] * ref[..., :, 2]).sum(-1), -1.0, 1.0))
     return _angle(rot, ref)
 
 
@@ -318,7 +324,7 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ actions
     def ctrl_from_action(self, action: np.ndarray) -> np.ndarray:
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        a = _clip(np.asarray(action, dtype=float), -1.0, 1.0)
         return self._ctrl_lo + 0.5 * (a + 1.0) * (self._ctrl_hi - self._ctrl_lo)
 
     def action_from_ctrl(self, ctrl: np.ndarray) -> np.ndarray:
@@ -327,7 +333,7 @@ class TrackingCore:
     def reference_action(self) -> np.ndarray:
         """(n, nu) actions of the zero-residual replay: the PD targets of the next frame."""
         nxt = np.minimum(self.frame + 1, self.bank.length[self.ref] - 1)
-        return np.clip(self.action_from_ctrl(self.bank.ctrl[self.bank.offset[self.ref] + nxt]),
+        return _clip(self.action_from_ctrl(self.bank.ctrl[self.bank.offset[self.ref] + nxt]),
                        -1.0, 1.0)
 
     # ------------------------------------------------------------------ reset
