@@ -62,6 +62,7 @@ class ForceClosureConfig:
     contact_radius_m: float = 0.015
     max_penetration_m: float = 0.002  # penetration beyond this is penalised hard (docstring)
     closure_tol: float = 1e-3  # stop once w_ge * E_ge is below this (the grasp resists all w_j)
+    round_rtol: float = 1e-3  # stop when a force re-solve round improves J by less than this
     # external torques: |tau_j| up to this fraction of the object's half-diagonal x 1 N (a push
     # anywhere on the object, e.g. a hammer head's weight, not only at its centre of mass)
     torque_arm_fraction: float = 0.5
@@ -336,8 +337,8 @@ def repair_frame(gm: GraspModel, x_ref: np.ndarray, x_init: np.ndarray | None = 
                                 "ftol": cfg.tol, "gtol": 1e-9})
         x = _couple(gm.hand, x_ref + res.x * scale)
         iterations += max(1, int(res.nit))
-        if abs(j_prev - res.fun) < cfg.tol or res.nit == 0:
-            break
+        if j_prev - res.fun < max(cfg.tol, cfg.round_rtol * abs(j_prev)) or res.nit == 0:
+            break  # a round of qp_interval steps gained < 0.1%: stuck (e.g. an unreachable floor)
         j_prev = res.fun
     j1, e1, d1, _, _ = terms(x, None)
     if j1 > j0:  # never return a frame worse than the reference by the objective

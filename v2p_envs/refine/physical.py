@@ -161,17 +161,21 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
                         delta_wrist[f] = delta_wrist[edge]
                         delta_joint[f] = delta_joint[edge]
     bar.close()
-    qpos = robot.qpos.copy()
-    for f in np.flatnonzero(weight > 0):
-        obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
-        qpos[f, :6] = _apply_delta(obj, robot.qpos[f, :6], weight[f] * delta_wrist[f])
-        qpos[f, 6:] = np.clip(robot.qpos[f, 6:] + weight[f] * delta_joint[f],
-                              hand.joint_limits[:, 0], hand.joint_limits[:, 1])
-        qpos[f, 6:] = hand.enforce_couplings(qpos[f, 6:])
-    target = qpos + (robot.control_qpos - robot.qpos)
-    refined = robot.replace(qpos=qpos, target_qpos=target)
-    core = _core(refined)
+    refined = _corrected(robot, weight, delta_wrist, delta_joint, k_obj, hand)
     after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
+    # keep a run's repair only where the simulation says it helped: a grasp that closes in the
+    # model (E_ge ~ 0) can still hold worse in MuJoCo (measured on PourCup-XHand: stable 16% ->
+    # 16%, and the replay lost the cup at step 74 instead of 118)
+    reverted = 0
+    for run in runs:
+        rows = np.isin(before.contact_frames, run)
+        if after.stable[rows].sum() <= checked.stable[rows].sum():
+            span = np.arange(run[0] - cfg.blend_frames, run[-1] + cfg.blend_frames + 1)
+            weight[span[(span >= 0) & (span < n_t)]] = 0.0
+            reverted += 1
+    if reverted:
+        refined = _corrected(robot, weight, delta_wrist, delta_joint, k_obj, hand)
+        after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
     seat_rounds = 0
     for _ in range(cfg.seat_iterations if len(repairs) else 0):
         if after.stable.all():
@@ -197,6 +201,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         "contact_frames": int(len(before.contact_frames)),
         "repaired_frames": int((weight >= 1.0).sum()),
         "keyframes": len(repairs),
+        "runs_repaired": len(runs) - reverted,
+        "runs_reverted": reverted,
         "seat_rounds": seat_rounds,
         "max_drift_before_m": float(before.drift_pos_m.max(initial=0.0)),
         "max_drift_after_m": float(after.drift_pos_m.max(initial=0.0)),
@@ -210,6 +216,21 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     quality["max_table_penetration_after_m"] = _max_table_depth(refined, gm_table)
     out = refined.replace(quality={**original.quality, "physical": quality})
     return out.with_history("refine_physical", **history)
+
+
+def _corrected(robot: RobotDemo, weight: np.ndarray, delta_wrist: np.ndarray,
+               delta_joint: np.ndarray, k_obj: int, hand: object) -> RobotDemo:
+    """``robot`` with the weighted object-frame wrist and joint corrections applied; the PD
+    targets keep their squeeze offset."""
+    qpos = robot.qpos.copy()
+    for f in np.flatnonzero(weight > 0):
+        obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
+        qpos[f, :6] = _apply_delta(obj, robot.qpos[f, :6], weight[f] * delta_wrist[f])
+        qpos[f, 6:] = np.clip(robot.qpos[f, 6:] + weight[f] * delta_joint[f],
+                              hand.joint_limits[:, 0], hand.joint_limits[:, 1])
+        qpos[f, 6:] = hand.enforce_couplings(qpos[f, 6:])
+    target = qpos + (robot.control_qpos - robot.qpos)
+    return robot.replace(qpos=qpos, target_qpos=target)
 
 
 def _cleared(robot: RobotDemo, gm: GraspModel, k_obj: int, cfg: PhysicalConfig
