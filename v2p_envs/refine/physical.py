@@ -46,6 +46,7 @@ class PhysicalConfig:
     seat_iterations: int = 0  # seat compensation: off by default (module docstring, step 4)
     seat_filter: int = 5
     clear_table: bool = True
+    min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
     table_margin_m: float = 0.001
 
 
@@ -163,13 +164,15 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     bar.close()
     refined = _corrected(robot, weight, delta_wrist, delta_joint, k_obj, hand)
     after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
-    # keep a run's repair only where the simulation says it helped: a grasp that closes in the
-    # model (E_ge ~ 0) can still hold worse in MuJoCo (measured on PourCup-XHand: stable 16% ->
-    # 16%, and the replay lost the cup at step 74 instead of 118)
+    # keep a run's repair only where the simulation says it clearly helped: a grasp that closes
+    # in the model (E_ge ~ 0) can hold no better in MuJoCo, and a repair that makes a few more
+    # frames hold still moves the hand (measured on PourCup-XHand: stable 16% -> 16%, and the
+    # replay lost the cup at step 74 instead of 118)
     reverted = 0
     for run in runs:
         rows = np.isin(before.contact_frames, run)
-        if after.stable[rows].sum() <= checked.stable[rows].sum():
+        gain = (after.stable[rows].sum() - checked.stable[rows].sum()) / max(rows.sum(), 1)
+        if gain < cfg.min_run_gain:
             span = np.arange(run[0] - cfg.blend_frames, run[-1] + cfg.blend_frames + 1)
             weight[span[(span >= 0) & (span < n_t)]] = 0.0
             reverted += 1
