@@ -5,7 +5,7 @@ For every contact frame of a RobotDemo the hand and objects are placed at the re
 environment's physics: same model, friction and wrist gains) is simulated under gravity in two
 phases, all frames as one batch in MuJoCo's ``rollout`` thread pool:
 
-1. *seat* (``seat_s`` = 0.1 s): the fingers press from the kinematic pose to their squeezed
+1. *seat* (``seat_s`` = 0.2 s): the fingers press from the kinematic pose to their squeezed
    targets and the object settles into the grasp. It may move by up to the tracking tolerance
    (``seat_pos_m`` 2 cm, ``seat_rot_rad`` 30 degrees, the environments' success thresholds): a
    grasp that seats the object further away loses the tracking target at once.
@@ -16,8 +16,10 @@ Why two phases: measured on the ground-truth references (Arti-MANO, which replay
 task), a one-phase test from the reference state (1 cm / 10 degrees after 0.3 s) called 73-86% of
 StackBlocks and HoldMicrophone frames unstable although the replay holds them: the squeeze seats
 the object 6-12 mm / up to 24 degrees away within the first 50 ms, and it stays there (0.2-0.7 mm
-of drift in the next 0.3 s). A grasp that does not hold slides or falls centimetres within the
-hold phase (free fall: 44 cm in 0.3 s), so 5 mm separates the cases clearly.
+of drift in the next 0.3 s). An enveloping grasp settles slower: PourCup-XHand drifted 6 mm in a
+hold after a 0.1 s seat (84% of its frames "unstable"), 3.5 mm after 0.2 s and 1.7 mm over 0.15 s
+after 0.25 s, a decaying settle, not a slip. A grasp that does not hold slides or falls
+centimetres within the hold phase (free fall: 44 cm in 0.3 s), so 5 mm separates the cases.
 Contact frames: at least ``min_tips`` reference fingertips within ``contact_m`` of the surface.
 """
 
@@ -36,7 +38,7 @@ _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 @dataclass(frozen=True)
 class StabilityConfig:
-    seat_s: float = 0.1
+    seat_s: float = 0.2
     seat_pos_m: float = 0.02
     seat_rot_rad: float = float(np.deg2rad(30.0))
     horizon_s: float = 0.3
