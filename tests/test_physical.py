@@ -35,7 +35,7 @@ def test_stability_tells_a_holding_grasp_from_an_open_hand(orange_arti):
     opened[:, 6:] = load_hand("arti_mano").neutral_qpos
     loose = orange_arti.replace(qpos=opened, target_qpos=opened)
     dropped = validate(loose, frames=np.array([f]))
-    assert not dropped.stable.any() and dropped.drift_pos_m[0] > 0.03  # it falls
+    assert not dropped.stable.any() and dropped.seat_pos_m[0] > 0.03  # it falls (onto the table)
 
 
 def held_tol(report) -> float:
