@@ -23,12 +23,13 @@ def root(tmp_path):
     return tmp_path
 
 
-def test_gt_reference_build_is_resumable_and_reproduces_the_shipped_file(root):
-    plan = [("place_orange", "inspire", "gt")]
+@pytest.mark.parametrize("variant", ["gt_no_c2", "gt"])
+def test_gt_reference_build_is_resumable_and_reproduces_the_shipped_file(root, variant):
+    plan = [("place_orange", "inspire", variant)]
     (path,) = build_references(plan, root, progress=False)
-    assert path == reference_path("place_orange", "inspire", "gt", root)
+    assert path == reference_path("place_orange", "inspire", variant, root)
     assert build_references(plan, root, progress=False) == []  # up to date: skipped
-    shipped = RobotDemo.load(reference_path("place_orange", "inspire", "gt"))
+    shipped = RobotDemo.load(reference_path("place_orange", "inspire", variant))
     built = RobotDemo.load(path)
     np.testing.assert_array_equal(built.qpos, shipped.qpos)
     np.testing.assert_array_equal(built.target_qpos, shipped.target_qpos)
@@ -40,7 +41,9 @@ def test_gt_reference_build_is_resumable_and_reproduces_the_shipped_file(root):
 def test_default_plan_has_full_and_gt_everywhere_and_ablations_for_xhand():
     plan = default_plan(["hammer"], ["xhand", "allegro"])
     assert ("hammer", "allegro", "full") in plan and ("hammer", "allegro", "gt") in plan
-    assert {v for t, h, v in plan if h == "xhand"} == {"full", "gt", "no_c1", "no_c2", "raw"}
+    assert ("hammer", "allegro", "gt_no_c2") in plan
+    assert {v for t, h, v in plan if h == "xhand"} == {"full", "gt", "gt_no_c2", "no_c1", "no_c2",
+                                                       "raw"}
     assert not [v for t, h, v in plan if h == "allegro" and v in ("no_c1", "no_c2", "raw")]
 
 

@@ -108,8 +108,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default="all", help="task key or 'all'")
     p.add_argument("--hand", default="all", help="hand key or 'all'")
     p.add_argument("--variant", default="gt",
-                   help="gt (default: what the environments load) | full | no_c1 | no_c2 | raw,"
-                        " or paper (full + gt for every pair and the ablations for XHand)")
+                   help="gt (default: GT -> retarget -> C2, what the environments load) | "
+                        "gt_no_c2 | full | no_c1 | no_c2 | raw, or paper (full, gt, gt_no_c2 for "
+                        "every pair and the ablations for XHand)")
     p.add_argument("-o", "--output", default=None, help="trajectories root (default: shipped)")
     p.add_argument("--force", action="store_true", help="rebuild up-to-date references too")
     p.set_defaults(func=cmd_build)

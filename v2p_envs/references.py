@@ -4,7 +4,9 @@ A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
 
 * ``<hand>.npz`` (variant ``full``): the paper's chain on the monocular estimate: human_raw ->
   C1 (geometric refinement) -> retarget -> C2 (squeeze phase + stability repair);
-* ``<hand>_gt.npz`` (``gt``): the ground-truth human demo retargeted, with the squeeze phase;
+* ``<hand>_gt.npz`` (``gt``, what the environments load by default): the ground-truth human demo
+  retargeted, with the squeeze phase and C2 (table clearance + stability repair);
+  ``<hand>_gt_no_c2.npz`` (``gt_no_c2``): the same without C2 (its ablation);
 * ablations (the paper's, on XHand): ``<hand>_no_c1.npz`` (raw -> retarget -> C2),
   ``<hand>_no_c2.npz`` (raw -> C1 -> retarget), ``<hand>_raw.npz`` (raw -> retarget).
 
@@ -24,7 +26,7 @@ from .hands import HAND_NAMES, UnknownHandError
 from .paths import data_dir
 from .tasks import get_task
 
-VARIANTS = ("full", "gt", "no_c1", "no_c2", "raw")
+VARIANTS = ("full", "gt", "gt_no_c2", "no_c1", "no_c2", "raw")
 _USES = {"full": (True, True), "no_c1": (False, True), "no_c2": (True, False),
          "raw": (False, False)}  # variant -> (C1, C2) on the estimate
 # Squeeze depth per hand (the paper's per-hand squeeze phase). One value for all five hands for
@@ -85,9 +87,15 @@ def retarget_reference(human: HumanDemo, hand: str, squeeze: bool = True) -> Rob
     return robot.replace(target_qpos=target.qpos).with_history("squeeze_phase", depth_m=depth)
 
 
-def gt_reference(human: HumanDemo, hand: str) -> RobotDemo:
-    """Retarget a ground-truth human demo to ``hand``: kinematic qpos + squeezed PD targets."""
-    return retarget_reference(human, hand).with_history("reference", variant="gt")
+def gt_reference(human: HumanDemo, hand: str, c2: bool = True) -> RobotDemo:
+    """Retarget a ground-truth human demo to ``hand``: kinematic qpos + squeezed PD targets,
+    then (``c2``) the physical refinement."""
+    robot = retarget_reference(human, hand)
+    if c2:
+        from .refine.physical import refine_physical
+
+        robot = refine_physical(robot)
+    return robot.with_history("reference", variant="gt" if c2 else "gt_no_c2")
 
 
 def estimate_reference(raw: HumanDemo, hand: str, variant: str,
@@ -114,12 +122,12 @@ def estimate_reference(raw: HumanDemo, hand: str, variant: str,
 
 
 def default_plan(tasks: list[str], hands: list[str]) -> list[tuple[str, str, str]]:
-    """What ``v2p build`` makes by default: ``full`` and ``gt`` for every pair, plus the
-    paper's ablation variants (no C1, no C2, neither) for XHand."""
+    """What ``v2p build --variant paper`` makes: ``full``, ``gt`` and ``gt_no_c2`` for every
+    pair, plus the paper's ablation variants (no C1, no C2, neither) for XHand."""
     plan = []
     for task in tasks:
         for hand in hands:
-            plan += [(task, hand, "full"), (task, hand, "gt")]
+            plan += [(task, hand, "full"), (task, hand, "gt"), (task, hand, "gt_no_c2")]
             if hand == "xhand":
                 plan += [(task, hand, v) for v in ("no_c1", "no_c2", "raw")]
     return plan
@@ -149,13 +157,14 @@ def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
         task, hand = get_task(task).name, hand_key(hand)
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
-        source = root / task / ("human_gt.npz" if variant == "gt" else "human_raw.npz")
+        gt = variant in ("gt", "gt_no_c2")
+        source = root / task / ("human_gt.npz" if gt else "human_raw.npz")
         human = HumanDemo.load(source)
         path = reference_path(task, hand, variant, root)
         if not force and _up_to_date(path, human.content_hash(), variant):
             continue
-        if variant == "gt":
-            robot = gt_reference(human, hand)
+        if gt:
+            robot = gt_reference(human, hand, c2=variant == "gt")
         else:
             if _USES[variant][0] and task not in refined:
                 refined[task] = _refined_for(human, root / task / "human_refined.npz")

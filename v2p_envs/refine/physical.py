@@ -42,12 +42,20 @@ class PhysicalConfig:
     stability: StabilityConfig = field(default_factory=StabilityConfig)
     force_closure: ForceClosureConfig = field(default_factory=ForceClosureConfig)
     keyframe_stride: int = 6
+    # the first keyframes of a run are validated right after their repair; when none of them
+    # holds the run is given up (measured: PourCup-Allegro spent 129 s on 26 keyframes whose
+    # repairs were then reverted, stable 19% -> 20%)
+    probe_keyframes: int = 2
     blend_frames: int = 3
     seat_iterations: int = 0  # seat compensation: off by default (module docstring, step 4)
     seat_filter: int = 5
     clear_table: bool = True
     min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
     table_margin_m: float = 0.001
+    # frames are cleared when a link is deeper than this: a hand resting on the table sinks a few
+    # mm into MuJoCo's soft contact anyway (measured: clearing PourCup-Shadow's 3 mm turned its
+    # successful replay into a loss at step 123), a finger through the table is centimetres
+    table_tolerance_m: float = 0.005
 
 
 def _runs(frames: np.ndarray) -> list[np.ndarray]:
@@ -110,7 +118,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     table_frames: list[int] = []
     gm_table = GraspModel(hand, obj_def, robot.object_pose[0, k_obj], cfg.force_closure)
     table_before = _max_table_depth(robot, gm_table)
-    if cfg.clear_table and table_before > 0.0:
+    if cfg.clear_table and table_before > cfg.table_tolerance_m:
         robot, table_frames = _cleared(robot, gm_table, k_obj, cfg)
     checked = before
     if table_frames:
@@ -124,9 +132,12 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     keyframes = [np.unique(np.append(r[:: cfg.keyframe_stride], r[-1])) for r in runs]
     bar = tqdm(total=sum(len(k) for k in keyframes), desc=f"C2 {robot.task}/{robot.hand}",
                disable=not progress)
+    abandoned, repaired_runs = 0, []
     for run, keys in zip(runs, keyframes, strict=True):
-        key_dw, key_dj, prev = [], [], None
-        for f in keys:
+        key_dw, key_dj, prev, held = [], [], None, 0
+        for i_key, f in enumerate(keys):
+            if i_key == cfg.probe_keyframes and held == 0:
+                break  # the first repairs do not hold in simulation: the run will not either
             obj = _pose(robot.object_pose[f, k_obj, :3], robot.object_pose[f, k_obj, 3:])
             gm = GraspModel(hand, obj_def, robot.object_pose[f, k_obj], cfg.force_closure)
             init = None
@@ -141,11 +152,20 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
             key_dw.append(dw)
             key_dj.append(dj)
             prev = (dw, dj)
+            probe = robot.replace(qpos=_row(robot.qpos, f, res.x),
+                                  target_qpos=_row(robot.control_qpos, f,
+                                                   res.x + robot.control_qpos[f] - robot.qpos[f]))
+            held += bool(validate(probe, cfg.stability, frames=np.array([f]), core=core).stable[0])
             repairs.append({"frame": int(f), "energy_before": res.energy_before,
                             "energy_after": res.energy_after, "iterations": res.iterations,
                             "min_dist_before_m": float(res.dist_before.min(initial=0.0)),
                             "min_dist_after_m": float(res.dist_after.min(initial=0.0))})
             bar.update()
+        if len(key_dw) < len(keys):
+            abandoned += 1
+            bar.update(len(keys) - len(key_dw))
+            continue
+        repaired_runs.append(run)
         key_dw, key_dj = np.array(key_dw), np.array(key_dj)
         for c in range(6):
             delta_wrist[run, c] = np.interp(run, keys, key_dw[:, c])
@@ -169,7 +189,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     # frames hold still moves the hand (measured on PourCup-XHand: stable 16% -> 16%, and the
     # replay lost the cup at step 74 instead of 118)
     reverted = 0
-    for run in runs:
+    for run in repaired_runs:
         rows = np.isin(before.contact_frames, run)
         gain = (after.stable[rows].sum() - checked.stable[rows].sum()) / max(rows.sum(), 1)
         if gain < cfg.min_run_gain:
@@ -204,8 +224,9 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         "contact_frames": int(len(before.contact_frames)),
         "repaired_frames": int((weight >= 1.0).sum()),
         "keyframes": len(repairs),
-        "runs_repaired": len(runs) - reverted,
+        "runs_repaired": len(repaired_runs) - reverted,
         "runs_reverted": reverted,
+        "runs_abandoned": abandoned,
         "seat_rounds": seat_rounds,
         "max_drift_before_m": float(before.drift_pos_m.max(initial=0.0)),
         "max_drift_after_m": float(after.drift_pos_m.max(initial=0.0)),
@@ -219,6 +240,12 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     quality["max_table_penetration_after_m"] = _max_table_depth(refined, gm_table)
     out = refined.replace(quality={**original.quality, "physical": quality})
     return out.with_history("refine_physical", **history)
+
+
+def _row(a: np.ndarray, f: int, value: np.ndarray) -> np.ndarray:
+    out = a.copy()
+    out[f] = value
+    return out
 
 
 def _corrected(robot: RobotDemo, weight: np.ndarray, delta_wrist: np.ndarray,
@@ -245,7 +272,7 @@ def _cleared(robot: RobotDemo, gm: GraspModel, k_obj: int, cfg: PhysicalConfig
     qpos = robot.qpos.copy()
     frames, prev = [], None
     for f in range(robot.n_frames):
-        if table_violation(gm, robot.qpos[f]) <= 0.0:
+        if table_violation(gm, robot.qpos[f]) <= cfg.table_tolerance_m:
             prev = None
             continue
         gm.set_object_pose(robot.object_pose[f, k_obj])
