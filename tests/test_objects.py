@@ -25,11 +25,12 @@ REALISTIC = {
     "bowl": ((0.25, 0.6), (0.12, 0.18)),
     "glass": ((0.15, 0.35), (0.09, 0.15)),
     "brush": ((0.08, 0.3), (0.2, 0.35)),
-    "hammer": ((0.45, 0.8), (0.28, 0.36)),
+    "hammer": ((0.2, 0.8), (0.25, 0.36)),  # 8 oz tack / light claw hammer up to a 16 oz one
     "toothbrush": ((0.01, 0.03), (0.17, 0.2)),
     "microphone": ((0.2, 0.4), (0.15, 0.2)),
     "board": ((0.1, 0.4), (0.14, 0.2)),
     "toothpaste": ((0.05, 0.2), (0.14, 0.2)),
+    "hammer_rest": ((0.03, 0.3), (0.05, 0.12)),
 }
 # Objects of one material: MuJoCo's centre of mass must match the uniform-density mesh's.
 UNIFORM = ("block", "cup", "mug", "orange", "plate", "bowl", "glass")

@@ -325,8 +325,10 @@ _BRISTLE = {"rgba": (0.15, 0.12, 0.1, 1.0), "friction": _fr(0.6)}
 # Sizes and masses (typical real objects): 5 cm beech toy block ~85 g; polypropylene tumbler
 # 7.5 x 10 cm, 2 mm wall ~50 g (empty: water is not simulated); ceramic mug 8.2 x 9.5 cm, 6 mm
 # wall ~350 g; orange 7.2 cm ~150 g; porcelain dinner plate 26 cm ~600 g; straight-walled ceramic
-# bowl 15 x 6.5 cm; drinking glass 7 x 11 cm ~250 g; hand (dust) brush 27 cm ~150 g; 16 oz claw
-# hammer 0.33 m, 454 g steel head + hickory handle ~0.6 kg; manual toothbrush 19 cm ~18 g; Shure
+# bowl 15 x 6.5 cm; drinking glass 7 x 11 cm ~250 g; hand (dust) brush 27 cm ~150 g; 8 oz
+# (tack / light claw) hammer 28 cm, 227-240 g steel head + hickory handle ~0.33 kg (a 16 oz
+# framing hammer, 0.6 kg and 33 cm, rolled out of the hand in the strikes); its rest: a pine
+# offcut 6 x 9 x 3.25 cm ~80 g under the butt; manual toothbrush 19 cm ~18 g; Shure
 # SM58-like microphone 162 mm, 298 g (datasheet); pine board with a nail as the hammering target;
 # a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg, the toothbrush's rest (its head on the carton).
 # Sliding friction by material: wood/ceramic 0.5, glass/plastic/steel 0.4, peel 0.8, grips 0.6-0.7.
@@ -359,12 +361,12 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
                         _box((0.08, 0.025, 0.009), (0.19, 0, 0), 650),               # wooden back
                         _box((0.075, 0.0225, 0.0175), (0.19, 0, -0.0245), 350, **_BRISTLE)),
               0.15, _fr(0.5), (0.72, 0.5, 0.3, 1.0), "hand brush 27 cm, resting on its bristles"),
-    ObjectDef("hammer", (_box((0.16, 0.016, 0.012), (0.16, 0, 0), 750),             # handle
-                         _box((0.015, 0.035, 0.012), (0.31, 0, 0), 7850, **_STEEL),  # head
-                         _cyl(0.012, 0.0125, (0.31, -0.0425, 0), 7850, quat=_Z_TO_Y, **_STEEL),
-                         _box((0.01, 0.0225, 0.008), (0.31, 0.0525, 0), 7850, **_STEEL)),  # claw
-              0.6, _fr(0.6), (0.8, 0.62, 0.4, 1.0),
-              "16 oz claw hammer 0.33 m lying on its side, striking face towards -y"),
+    ObjectDef("hammer", (_box((0.14, 0.0145, 0.011), (0.14, 0, 0), 750),             # handle
+                         _box((0.012, 0.027, 0.011), (0.27, 0, 0), 7850, **_STEEL),  # head
+                         _cyl(0.011, 0.01, (0.27, -0.037, 0), 7850, quat=_Z_TO_Y, **_STEEL),
+                         _box((0.008, 0.018, 0.007), (0.27, 0.045, 0), 7850, **_STEEL)),  # claw
+              0.33, _fr(0.6), (0.8, 0.62, 0.4, 1.0),
+              "8 oz claw hammer 0.28 m, striking face towards -y"),
     ObjectDef("toothbrush", (_box((0.0825, 0.0065, 0.0055), (0.0825, 0, 0), 1000),  # handle
                              _box((0.015, 0.0055, 0.0025), (0.175, 0, 0), 1000),     # head
                              _box((0.0125, 0.005, 0.0055), (0.176, 0, 0.0075), 400, **_WHITE)),
@@ -380,6 +382,8 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
                         _cyl(0.0015, 0.015, (0, 0, 0.03), 7850, **_STEEL),            # nail shank
                         _cyl(0.0045, 0.00075, (0, 0, 0.045), 7850, **_STEEL)),        # nail head
               0.2, _fr(0.5), (0.85, 0.7, 0.5, 1.0), "pine board 16 x 10 x 2.5 cm with a nail"),
+    ObjectDef("hammer_rest", (_box((0.03, 0.045, 0.01625), (0, 0, 0.01625), 450),), 0.08,
+              _fr(0.5), (0.55, 0.42, 0.3, 1.0), "pine offcut 6 x 9 x 3.25 cm, the hammer's rest"),
     ObjectDef("toothpaste", (_box((0.08, 0.0225, 0.0175), (0, 0, 0.0175), 300),), 0.13,
               _fr(0.4), (0.9, 0.92, 0.95, 1.0), "toothpaste carton 16 x 4.5 x 3.5 cm"),
 )

@@ -35,6 +35,13 @@ _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _YAW_180 = (0.0, 0.0, 0.0, 1.0)
 _YAW_M45 = (math.cos(math.radians(-22.5)), 0.0, 0.0, math.sin(math.radians(-22.5)))
 _YAW_90 = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+# The hammer rests face down, ready to strike: its striking face on the table, the handle level
+# with the butt end on a 3.25 cm pine offcut, so the fingers close under the handle between the
+# rest and the head. Lying flat on its side, the fingertip grasp could not get under the 2.2 cm
+# handle and the head's weight dropped it at the lift. Yaw 180 then roll +90 deg about the
+# handle (object -y, the face, to world -z; the claw up).
+_FACE_DOWN = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))
+_HAMMER_AXIS_Z = 0.047  # handle axis height: the face's distance from it
 # The toothbrush lies with its head on the top edge of a toothpaste carton (3.5 cm, its long side
 # across the brush) 14 cm from the butt, the butt's lower edge on the table: tilted by asin(0.25)
 # (14.5 deg), its grip 1.3-2.3 cm above the table, where thumb and fingers reach its sides. Lying
@@ -225,12 +232,14 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "hammer", "Hammer", "Hammering",
-        (TaskObject("hammer", "hammer", "manipulated", (0.20, -0.10, 0.012), _YAW_180),
-         TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False)),
+        (TaskObject("hammer", "hammer", "manipulated", (0.22, -0.01, _HAMMER_AXIS_Z), _FACE_DOWN),
+         TaskObject("board", "board", "target", (-0.05, 0.14, 0.0), free=False),
+         TaskObject("rest", "hammer_rest", "static", (0.185, -0.01, 0.0), free=False)),
         "power", _FROM_HAND_SIDE,
-        "Grip the hammer handle near its end, lift it, turn it so the striking face points down "
-        "above the nail in the board, strike the nail head two or three times with short wrist "
-        "swings, then lay the hammer back down.",
+        "Grip the handle of the hammer (resting face down, its butt on a wooden rest) choked up "
+        "between rest and head, lift it, carry the head over the nail in the board, strike the "
+        "nail head twice with 20 degree swings about the grip, then lay the hammer back on its "
+        "rest.",
     ),
     TaskSpec(
         "use_toothbrush", "UseToothbrush", "Using Toothbrush",

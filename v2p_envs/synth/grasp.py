@@ -84,7 +84,7 @@ GRASP_SITES: dict[str, _Site] = {
     "cup": ((0.0, 0.0, 0.06), (0.0, 0.0, 1.0), None),
     "mug": ((0.066, 0.0, 0.051), (0.0, 0.0, 1.0), (25, 26, 27)),
     "brush": ((0.06, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
-    "hammer": ((0.08, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
+    "hammer": ((0.16, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),  # task_motion.HAMMER_GRIP_X
     "toothbrush": ((0.04, 0.0, 0.0), (1.0, 0.0, 0.0), (0,)),
     "microphone": ((0.0, 0.0, 0.065), (0.0, 0.0, 1.0), (0, 1)),
 }  # fmt: skip
@@ -107,7 +107,7 @@ OPPOSITION_COS = 0.5
 # frame 119); wrapped with the palm on its side it holds (its thumb: ``_TASK_THUMB_RIM``). The
 # other power grasps keep the plain objective: on the microphone it moved the thumb pad 2-4 mm off
 # the surface and its replay became fragile.
-_TASK_ENVELOP = frozenset({"use_brush", "pour_cup"})
+_TASK_ENVELOP = frozenset({"use_brush", "pour_cup", "hammer"})
 # Enveloping grasps of a vessel whose thumb rests on the rim (``thumb_on_rim``): on the 7.5 cm
 # tumbler the thumb cannot reach round the near side from a hand that wraps it below the rim (the
 # thumb's workspace from there only covers the top), and with the opposition term it hovered 21
@@ -123,6 +123,20 @@ TRIPOD_OPPOSITION_COS = 0.97
 TRIPOD_OPPOSITION_W = 3000.0
 TRIPOD_LEVER_W = 1.0  # weight of the pinch line's offsets from the handle's axis (mm^-2)
 _TASK_OPPOSE = frozenset({"use_toothbrush"})
+# Roll-free grasps of a tool's handle (``roll_free=True``): each contact pad's normal (squeeze)
+# force has no moment about the handle axis, its moment arm (mm) weighted ``ROLL_FREE_W``. The
+# hammer's plain enveloping grasp hooked the four fingertips under one bottom edge of the handle
+# and the thumb under the other: the fingers' squeeze outweighed the thumb's and rolled the
+# hammer about its handle by 20-35 degrees in the replay. With the pads pressing through the axis
+# the imbalance only pushes the handle sideways, against the palm.
+ROLL_FREE_W = 1.0
+ROLL_FREE_PULL = 5.0  # their palm pull (instead of ENVELOP_PULL): the palm takes the net squeeze
+# Optionally the fingers' mean surface normal within acos(ROLL_FREE_WRAP_COS) of the palm's
+# facing direction (weighted TRIPOD_OPPOSITION_W): the fingers press the handle into the palm.
+# Off (None): at 0.8 two fingers went under the handle, the thumb could not reach (11 mm off)
+# and the hammer rolled 70 degrees at the lift.
+ROLL_FREE_WRAP_COS: float | None = None
+_TASK_ROLL_FREE = frozenset({"hammer"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,7 +213,8 @@ class _Problem:
                  fingers: tuple[str, ...], a: np.ndarray, site: np.ndarray,
                  axis: np.ndarray | None, table: np.ndarray | None, squeeze_m: float,
                  envelop: bool = False, thumb_target: ObjectSDF | None = None,
-                 oppose: bool = False, obstacles: tuple[Obstacle, ...] = ()) -> None:
+                 oppose: bool = False, obstacles: tuple[Obstacle, ...] = (),
+                 roll_free: bool = False) -> None:
         import torch
 
         def tensor(x: Any) -> Any:
@@ -216,8 +231,11 @@ class _Problem:
         # the thumb's own contact target (a vessel's rim), replacing ``target`` and opposition
         self.thumb_target = thumb_target if self.fingers[:1] == [0] else None
         self.obstacles = ObstacleSDF(obstacles) if obstacles else None
+        self.roll_free = roll_free and axis is not None
         self.oppose_cos = (None if self.thumb_target is not None else OPPOSITION_COS
                            if self.envelop else TRIPOD_OPPOSITION_COS if oppose else None)
+        if self.roll_free and self.envelop:  # the palm takes the fingers' squeeze
+            self.pull_w = ROLL_FREE_PULL
 
     def _normals(self, pts: Any) -> Any:
         """Outward unit normals (..., 3) of the object's surface near points (..., 3): central
@@ -257,6 +275,15 @@ class _Problem:
             terms["oppose"] = (cos + self.oppose_cos).clamp(min=0.0) ** 2
             if not self.envelop:
                 terms["oppose"] = terms["oppose"] * (TRIPOD_OPPOSITION_W / _W["oppose"])
+        if self.roll_free:  # moment arm of each pad's normal force about the handle axis
+            pads_xyz = posed.pads[:, self.fingers]
+            arm = 1000.0 * (torch_cross(pads_xyz - self.site, self._normals(pads_xyz)) @ self.axis)
+            terms["roll"] = (arm**2).sum(-1)
+            if self.envelop and ROLL_FREE_WRAP_COS is not None:  # fingers press into the palm
+                others = self._normals(posed.pads[:, [f for f in self.fingers if f != 0]]).mean(-2)
+                others = others / (others.norm(dim=-1, keepdim=True) + 1e-9)
+                cos = (others * posed.palm_normal).sum(-1)
+                terms["wrap"] = (ROLL_FREE_WRAP_COS - cos).clamp(min=0.0) ** 2
         if self.table is not None:
             z = 1000.0 * (pts @ self.table[:3] + self.table[3] - radii) - 1.0  # 1 mm clearance
             terms["table"] = (z.clamp(max=0.0) ** 2).sum(-1)
@@ -281,8 +308,16 @@ class _Problem:
                 offset = lever**2 + (radial**2).sum(-1)
                 terms["site"] = terms["site"] + TRIPOD_LEVER_W / _W["site"] * offset
         terms["prior"] = ((q - self.prior) ** 2).sum(-1)
-        total = sum((self.pull_w if k == "pull" else _W[k]) * v for k, v in terms.items())
+        weights = {**_W, "pull": self.pull_w, "roll": ROLL_FREE_W, "wrap": TRIPOD_OPPOSITION_W}
+        total = sum(weights[k] * v for k, v in terms.items())
         return total, terms
+
+
+def torch_cross(a: Any, b: Any) -> Any:
+    """Cross product of torch tensors (..., 3) along the last axis."""
+    import torch
+
+    return torch.linalg.cross(a, b, dim=-1)
 
 
 def solid_hull(obj: Any) -> Any:
@@ -316,6 +351,7 @@ def synthesize_grasp(
     thumb_on_rim: bool = False,
     oppose: bool = False,
     obstacles: tuple[Obstacle, ...] = (),
+    roll_free: bool = False,
 ) -> Grasp:
     """Best of ``n_restarts`` optimised grasps of ``object_name`` with ``grasp_type``.
 
@@ -335,6 +371,8 @@ def synthesize_grasp(
         the restarts starting with the fingers across the handle axis.
     :param obstacles: fixed supports (object name, 4x4 pose in the object frame) the hand keeps
         clear of, like the table.
+    :param roll_free: objects with a handle axis: each contact pad's normal force passes through
+        the axis (no rolling moment about the handle, :data:`ROLL_FREE_W`).
     """
     import torch
 
@@ -368,7 +406,7 @@ def synthesize_grasp(
     try:
         q, rotvec, pos, rot0, app = _starts(rng, n_restarts, q0, noms, grasp_type, axis)
         prob = _Problem(geo, sdf, target, grasp_type, fingers, app, site, axis, table, squeeze_m,
-                        envelop, thumb_target, oppose, tuple(obstacles))
+                        envelop, thumb_target, oppose, tuple(obstacles), roll_free)
         q, rotvec, pos, total = _optimise(prob, q, rotvec, pos, rot0, n_iters)
         best = int(np.argmin(total))
         with torch.no_grad():
@@ -506,6 +544,8 @@ def synthesize_task_grasp(task_name: str, rng: np.random.Generator, **kwargs: An
     kwargs.setdefault("thumb_on_rim", task.name in _TASK_THUMB_RIM)
     if task.name in _TASK_OPPOSE:
         kwargs.setdefault("oppose", True)
+    if task.name in _TASK_ROLL_FREE:
+        kwargs.setdefault("roll_free", True)
     approach = tf[:3, :3].T @ np.array(task.approach_dir)
     return synthesize_grasp(task.manipulated.object_name, task.grasp_type, rng, approach,
                             world_from_object=tf, **kwargs)  # type: ignore[arg-type]

@@ -92,22 +92,31 @@ def _use_brush(task: TaskSpec) -> list[Segment]:
     return [("lift", 0.6, up), *strokes, ("task", 0.4, up), ("place", 0.5, init)]
 
 
+HAMMER_FACE = (0.27, -0.047, 0.0)  # centre of the hammer's striking face, hammer frame (m)
+HAMMER_GRIP_X = 0.16  # where the hand holds the handle (choked up), from the butt (m)
+HAMMER_SWING_RAD = np.deg2rad(20.0)  # back-swing of each stroke, about the grip
+
+
 def _hammer(task: TaskSpec) -> list[Segment]:
+    """Lift off the rest, carry the head over the nail in the first back-swing, two strokes
+    (swings about the grip) that each stop with the face-down striking face 1 mm above the nail
+    head, lift and lay the hammer back on its rest."""
+    from ..objects import get_object
+
     init = _initial(task)
-    board = np.asarray(next(o for o in task.objects if o.role == "target").initial_pos, float)
-    handle = _rot(init[1]).apply([1.0, 0.0, 0.0])  # butt -> head, world
-    head_offset = 0.29 * handle  # head centre from the object origin (handle butt)
-    over = at(init, tuple(board[:2] - head_offset[:2]), 0.10)
-    grip = over[0] + 0.06 * handle  # the hand holds the handle near the butt
-    axis = np.cross(handle, [0.0, 0.0, 1.0])
-    raised = rotated(over, grip, axis, np.deg2rad(30.0))
-    struck = rotated(over, grip, axis, np.deg2rad(-12.0))
-    swings = []
-    for _ in range(3):
-        swings += [("task", 0.4, raised), ("task", 0.25, struck)]
-    return [("lift", 0.7, shifted(init, (0, 0, 0.10))), ("task", 0.8, over), *swings,
-            ("task", 0.5, over), ("place", 0.7, shifted(init, (0, 0, 0.03))),
-            ("place", 0.5, init)]
+    board = next(o for o in task.objects if o.role == "target")
+    nail_top = np.asarray(board.initial_pos, float) + [0.0, 0.0, get_object(
+        board.object_name).bounding_box()[1][2]]
+    rot = _rot(init[1])
+    struck = (nail_top + [0.0, 0.0, 0.001] - rot.apply(HAMMER_FACE), init[1])
+    grip = struck[0] + rot.apply([HAMMER_GRIP_X, 0.0, 0.0])
+    axis = np.cross(rot.apply([1.0, 0.0, 0.0]), [0.0, 0.0, 1.0])  # + raises the head
+    raised = rotated(struck, grip, axis, HAMMER_SWING_RAD)
+    raised = shifted(raised, (0.0, 0.0, 0.01))
+    return [("lift", 0.5, shifted(init, (0, 0, 0.04))), ("task", 1.0, raised),
+            ("task", 0.5, struck), ("task", 0.5, raised), ("task", 0.5, struck),
+            ("task", 0.3, shifted(struck, (0, 0, 0.04))),
+            ("place", 1.45, shifted(init, (0, 0, 0.02))), ("place", 0.4, init)]
 
 
 def _use_toothbrush(task: TaskSpec) -> list[Segment]:
