@@ -238,7 +238,7 @@ _TASKS: tuple[TaskSpec, ...] = (
         "power", _FROM_HAND_SIDE,
         "Grip the handle of the hammer (resting face down, its butt on a wooden rest) choked up "
         "between rest and head, lift it, carry the head over the nail in the board, strike the "
-        "nail head twice with 20 degree swings about the grip, then lay the hammer back on its "
+        "nail head twice with 15 degree swings about the grip, then lay the hammer back on its "
         "rest.",
     ),
     TaskSpec(

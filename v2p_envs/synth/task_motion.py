@@ -94,7 +94,11 @@ def _use_brush(task: TaskSpec) -> list[Segment]:
 
 HAMMER_FACE = (0.27, -0.047, 0.0)  # centre of the hammer's striking face, hammer frame (m)
 HAMMER_GRIP_X = 0.16  # where the hand holds the handle (choked up), from the butt (m)
-HAMMER_SWING_RAD = np.deg2rad(20.0)  # back-swing of each stroke, about the grip
+# Back-swing of each stroke, about the grip. At 20 degrees (carry 1.0 s, put-back 1.45 s) the
+# strokes and the put-back twisted the hammer in the hand until its butt was 2.1 cm off the path
+# in the GT replay (frame 177); 15-degree strokes, a quicker carry and a slower put-back keep it
+# within 1.7 cm.
+HAMMER_SWING_RAD = np.deg2rad(15.0)
 
 
 def _hammer(task: TaskSpec) -> list[Segment]:
@@ -113,10 +117,10 @@ def _hammer(task: TaskSpec) -> list[Segment]:
     axis = np.cross(rot.apply([1.0, 0.0, 0.0]), [0.0, 0.0, 1.0])  # + raises the head
     raised = rotated(struck, grip, axis, HAMMER_SWING_RAD)
     raised = shifted(raised, (0.0, 0.0, 0.01))
-    return [("lift", 0.5, shifted(init, (0, 0, 0.04))), ("task", 1.0, raised),
+    return [("lift", 0.5, shifted(init, (0, 0, 0.04))), ("task", 0.7, raised),
             ("task", 0.5, struck), ("task", 0.5, raised), ("task", 0.5, struck),
             ("task", 0.3, shifted(struck, (0, 0, 0.04))),
-            ("place", 1.45, shifted(init, (0, 0, 0.02))), ("place", 0.4, init)]
+            ("place", 1.75, shifted(init, (0, 0, 0.02))), ("place", 0.4, init)]
 
 
 def _use_toothbrush(task: TaskSpec) -> list[Segment]:
