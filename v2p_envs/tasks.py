@@ -3,11 +3,12 @@
 Layout convention (world frame, metres, z up, table top at z = 0, quaternions wxyz): the
 demonstrator, and the robot hand (a right hand), works from the -y side and slightly from +x,
 reaching towards +y. The manipulated object therefore starts near the hand, at x > 0, y < 0; a
-target sits further away at x < 0, y > 0; everything lies within about 0.3 m of the origin. Handles
-point towards the hand: the mug's handle (its +x) is turned to the (+x, -y) diagonal, and tools
-lying on the table (brush, hammer, toothbrush) have their butt on the +x side and their working end
-towards -x (yaw 180 degrees). Targets are fixed to the table (``free=False``) so success is judged
-against a stationary goal; ``dataclasses.replace`` makes one free.
+target sits further away at x < 0, y > 0; everything lies within about 0.3 m of the origin. Tool
+handles point towards the hand: tools lying on the table (brush, hammer, toothbrush) have their
+butt on the +x side and their working end towards -x (yaw 180 degrees). The mug is held by its
+body, so its handle (its +x) is turned away from the hand, to the (-x, +y) diagonal (yaw 135
+degrees). Targets are fixed to the table (``free=False``) so success is judged against a
+stationary goal; ``dataclasses.replace`` makes one free.
 
 Success (the paper's evaluation values, as given in the project issue): object position error at
 most 2 cm and rotation error at most 30 degrees with respect to the reference trajectory. Scripted
@@ -33,7 +34,7 @@ SUCCESS_ROT_RAD = math.radians(30.0)
 
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _YAW_180 = (0.0, 0.0, 0.0, 1.0)
-_YAW_M45 = (math.cos(math.radians(-22.5)), 0.0, 0.0, math.sin(math.radians(-22.5)))
+_YAW_135 = (math.cos(math.radians(67.5)), 0.0, 0.0, math.sin(math.radians(67.5)))
 _YAW_90 = (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
 # The toothbrush lies with its head on the top edge of a toothpaste carton (3.5 cm, its long side
 # across the brush) 14 cm from the butt, the butt's lower edge on the table: tilted by asin(0.25)
@@ -206,13 +207,15 @@ _TASKS: tuple[TaskSpec, ...] = (
     ),
     TaskSpec(
         "pour_mug", "PourMug", "Pouring water (mug)",
-        (TaskObject("mug", "mug", "manipulated", (0.08, -0.08, 0.0), _YAW_M45),
+        (TaskObject("mug", "mug", "manipulated", (0.08, -0.08, 0.0), _YAW_135),
          TaskObject("glass", "glass", "target", (-0.08, 0.08, 0.0), free=False)),
-        "handle", _FROM_HAND_SIDE,
-        "Hook the fingers through the mug's handle (facing the hand) with the thumb on top, lift "
-        "about 15 cm, move beside the glass, tilt about 100 degrees so the rim points into the "
-        "glass, hold, tilt back and place the mug back at its start.",
-        goal_pos=(0.08, -0.08, 0.0), goal_quat=_YAW_M45,
+        "power", _FROM_HAND_SIDE,
+        "Wrap the hand around the mug's body (palm on its side, fingers round it, the thumb "
+        "opposing them on the other side below the rim, the handle pointing away from the hand), "
+        "lift it about 12 cm, move it in front of the glass (on its -y side), tilt it about 85 "
+        "degrees towards +y (over the fingers) so the rim points into the glass, hold, tilt back "
+        "and put the mug back at its start.",
+        goal_pos=(0.08, -0.08, 0.0), goal_quat=_YAW_135,
     ),
     TaskSpec(
         "use_brush", "UseBrush", "Using brush",

@@ -8,8 +8,10 @@ penalty objective (all distance terms in millimetres, squared):
   for power and handle grasps a weak one-sided pull of the palm points onto the surface;
 * *envelop* (power grasps of the tasks in ``_TASK_ENVELOP``): a strong palm pull and the thumb
   opposing the fingers (its pad's surface normal against their mean normal), a hollow object
-  wrapped on its outside; with *thumb on the rim* (``_TASK_THUMB_RIM``) the thumb's pad targets
-  the vessel itself (its rim) instead of the filled outside, without the opposition term;
+  wrapped on its outside (:func:`solid_hull`, a mug's handle kept as an obstacle); with *thumb on
+  the rim* (``_TASK_THUMB_RIM``) the thumb's pad targets the vessel itself (its rim) instead of
+  the filled outside, without the opposition term;
+* *wrap* (``_TASK_WRAP``): every finger phalanx pulled onto the surface, one-sided;
 * *penetration*: every capsule axis sample's ``sdf - radius`` below 0 (torch analytic SDF of the
   object's primitives, :class:`~.hand_geometry.ObjectSDF`), heavily weighted; likewise the table
   plane (z = 0 of the world with the object at rest) when a table pose is given;
@@ -94,7 +96,7 @@ _YAW_SPAN = 25.0
 _LR = (0.06, 0.04, 0.004)  # Adam step sizes: hinges (rad), wrist rotvec (rad), wrist position (m)
 _PALM_CENTRE = (-0.06, -0.017, -0.012)  # canonical palm surface centre, relative to the wrist
 _W = {"contact": 1.0, "pull": 0.01, "pen": 30.0, "table": 30.0, "approach": 400.0,
-      "side": 1.0, "site": 0.05, "prior": 2.0, "oppose": 100.0}  # fmt: skip
+      "side": 1.0, "site": 0.05, "prior": 2.0, "oppose": 100.0, "wrap": 1.0}  # fmt: skip
 # Enveloping power grasps (``envelop=True``): the palm pulled onto the surface with this weight
 # (instead of ``_W["pull"]``), and the thumb pad's surface normal within acos(0.5) = 60 degrees of
 # the opposite of the fingers' mean normal, so the thumb pushes against the fingers and the palm
@@ -106,14 +108,34 @@ OPPOSITION_COS = 0.5
 # The cup's plain grasp (fingertips only) let it slide out of the hand in the pour's tilt (lost at
 # frame 119); wrapped with the palm on its side it holds (its thumb: ``_TASK_THUMB_RIM``). The
 # other power grasps keep the plain objective: on the microphone it moved the thumb pad 2-4 mm off
-# the surface and its replay became fragile.
-_TASK_ENVELOP = frozenset({"use_brush", "pour_cup"})
+# the surface and its replay became fragile. The mug is held by its body like the cup (its
+# handle turned away from the hand; pinched from outside, the handle's bar slipped out of the
+# fingertips at the lift), its 350 g with the thumb opposing on the other side (below).
+_TASK_ENVELOP = frozenset({"use_brush", "pour_cup", "pour_mug"})
 # Enveloping grasps of a vessel whose thumb rests on the rim (``thumb_on_rim``): on the 7.5 cm
 # tumbler the thumb cannot reach round the near side from a hand that wraps it below the rim (the
 # thumb's workspace from there only covers the top), and with the opposition term it hovered 21
 # mm above the rim; on the rim it presses the cup down into the fingers' wrap, which keeps it
 # from sliding out along its axis while it is tilted.
 _TASK_THUMB_RIM = frozenset({"pour_cup"})
+# Per-task grasp sites replacing the object's (:data:`GRASP_SITES`): the mug held by its body,
+# the pads on its vessel (bottom disc and wall ring, primitives 0-24; the hull keeps the handle as
+# an obstacle), centred 4.5 cm up its axis, low enough for the thumb to reach the side below the
+# rim.
+_TASK_SITES: dict[str, _Site] = {
+    "pour_mug": ((0.0, 0.0, 0.045), (0.0, 0.0, 1.0), tuple(range(25))),
+}
+# Power grasps whose finger phalanges are all pulled onto the surface (``wrap=True``: each
+# index-little capsule's distance one-sidedly, weight ``_W["wrap"]``), so the fingers wrap
+# instead of touching with the pads only (on the 8.2 cm mug the pads alone landed 90 degrees
+# round from the palm, the fingers' C open wide enough for the mug to slide out in the carry).
+_TASK_WRAP = frozenset({"pour_mug"})
+# Thumb hinges (thumb1x, 1y, 1z, 2y, 2z, 3) of the restarts' start pose, instead of the synergy's:
+# the mug's opposing thumb. From the synergy the thumb starts above the mouth and the hull keeps
+# it there (it hovered 17 mm above the rim); started wrapped round the side opposite the fingers
+# (a pose found by a scan of the thumb's hinges with the wrapped fingers fixed) it settles on the
+# wall 90 degrees round from the palm, opposing the fingertips.
+_TASK_THUMB_START: dict[str, tuple[float, ...]] = {"pour_mug": (0.7, 1.0, -0.7, 0.0, 0.8, 0.2)}
 # Opposed precision grasps (``oppose=True``, tripod/pinch): the thumb pad's surface normal within
 # acos(TRIPOD_OPPOSITION_COS) of the opposite of the fingers' mean normal, weighted
 # ``TRIPOD_OPPOSITION_W`` (instead of ``_W["oppose"]``), so that the squeeze forces of thumb and
@@ -199,7 +221,8 @@ class _Problem:
                  fingers: tuple[str, ...], a: np.ndarray, site: np.ndarray,
                  axis: np.ndarray | None, table: np.ndarray | None, squeeze_m: float,
                  envelop: bool = False, thumb_target: ObjectSDF | None = None,
-                 oppose: bool = False, obstacles: tuple[Obstacle, ...] = ()) -> None:
+                 oppose: bool = False, obstacles: tuple[Obstacle, ...] = (),
+                 wrap: bool = False) -> None:
         import torch
 
         def tensor(x: Any) -> Any:
@@ -218,6 +241,12 @@ class _Problem:
         self.obstacles = ObstacleSDF(obstacles) if obstacles else None
         self.oppose_cos = (None if self.thumb_target is not None else OPPOSITION_COS
                            if self.envelop else TRIPOD_OPPOSITION_COS if oppose else None)
+        self.wrap = None  # per finger phalanx (index..little): its capsule's axis samples
+        if wrap:
+            caps = [i for i, n in enumerate(geo.capsule_names) if n[:-1] in FINGERS[1:]]
+            rows = [np.flatnonzero(geo.sample_capsule == c) for c in caps]
+            width = max(len(r) for r in rows)
+            self.wrap = torch.as_tensor(np.array([np.resize(r, width) for r in rows]))
 
     def _normals(self, pts: Any) -> Any:
         """Outward unit normals (..., 3) of the object's surface near points (..., 3): central
@@ -249,6 +278,9 @@ class _Problem:
         if self.type in ("power", "handle"):
             palm = 1000.0 * self.sdf(posed.palm_points)
             terms["pull"] = (palm.clamp(min=0.0) ** 2).sum(-1)
+        if self.wrap is not None:  # every finger phalanx onto the surface: the fingers wrap
+            gap = 1000.0 * (self.target(pts) - radii)[..., self.wrap].min(-1).values
+            terms["wrap"] = (gap.clamp(min=0.0) ** 2).sum(-1)
         if self.oppose_cos is not None and 0 in self.fingers and len(self.fingers) > 1:
             normals = self._normals(posed.pads[:, self.fingers])  # outward, object surface
             others = normals[..., 1:, :].mean(-2)
@@ -285,18 +317,26 @@ class _Problem:
         return total, terms
 
 
-def solid_hull(obj: Any) -> Any:
+def solid_hull(obj: Any, body: tuple[int, ...] | None = None) -> Any:
     """The object with its cavity filled: a vessel's (bottom disc + wall ring) outer cylinder,
-    for grasps that wrap its outside (a thumb must not hook over the rim into it)."""
+    for grasps that wrap its outside (a thumb must not hook over the rim into it).
+
+    ``body``: the indices of the vessel's primitives (None: all of them); the others (a mug's
+    handle) are kept as they are, after the cylinder (which is primitive 0)."""
     from dataclasses import replace
 
     from v2p_envs.objects import Primitive
 
-    lo, hi = obj.bounding_box()
+    if body is None:
+        lo, hi, rest = *obj.bounding_box(), ()
+    else:
+        vessel = replace(obj, primitives=tuple(obj.primitives[i] for i in body))
+        lo, hi = vessel.bounding_box()
+        rest = tuple(p for i, p in enumerate(obj.primitives) if i not in body)
     radius = float(min(hi[0] - lo[0], hi[1] - lo[1])) / 2.0
     centre = (float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2, float(lo[2] + hi[2]) / 2)
     solid = Primitive("cylinder", (radius, float(hi[2] - lo[2]) / 2.0), centre)
-    return replace(obj, name=f"{obj.name}_hull", primitives=(solid,), hollow=False,
+    return replace(obj, name=f"{obj.name}_hull", primitives=(solid, *rest), hollow=False,
                    cavity_point=None)
 
 
@@ -316,6 +356,9 @@ def synthesize_grasp(
     thumb_on_rim: bool = False,
     oppose: bool = False,
     obstacles: tuple[Obstacle, ...] = (),
+    site: _Site | None = None,
+    wrap: bool = False,
+    thumb_start: tuple[float, ...] | None = None,
 ) -> Grasp:
     """Best of ``n_restarts`` optimised grasps of ``object_name`` with ``grasp_type``.
 
@@ -335,6 +378,12 @@ def synthesize_grasp(
         the restarts starting with the fingers across the handle axis.
     :param obstacles: fixed supports (object name, 4x4 pose in the object frame) the hand keeps
         clear of, like the table.
+    :param site: (site, handle axis, contact parts) replacing the object's :data:`GRASP_SITES`
+        entry (e.g. a mug held by its body, :data:`_TASK_SITES`); with ``envelop`` on a hollow
+        object the parts are the vessel's own primitives, the others stay obstacles.
+    :param wrap: every index-little phalanx capsule pulled onto the (target) surface, one-sided.
+    :param thumb_start: the thumb's six hinges in the restarts' start pose (default: half-way
+        between the grasp type's synergy and the open hand, as the other hinges).
     """
     import torch
 
@@ -343,7 +392,8 @@ def synthesize_grasp(
         raise ValueError(f"unknown grasp type {grasp_type!r}; known: {tuple(GRASP_FINGERS)}")
     obj = get_object(object_name)
     lo, hi = obj.bounding_box()
-    site_t, axis_t, parts = GRASP_SITES.get(object_name, (tuple((lo + hi) / 2), None, None))
+    default_site = GRASP_SITES.get(object_name, (tuple((lo + hi) / 2), None, None))
+    site_t, axis_t, parts = site or default_site
     site = np.array(site_t, float)
     axis = None if axis_t is None else _unit(np.array(axis_t))
     default_a = [0.0, 0.0, 1.0] if grasp_type in ("top", "pinch", "tripod") else [1.0, 0.0, 0.0]
@@ -356,10 +406,13 @@ def synthesize_grasp(
     geo, sdf, target = HandGeometry(hand_shape=hand_shape), ObjectSDF(obj), ObjectSDF(obj, parts)
     thumb_target = None
     if envelop and grasp_type == "power" and obj.hollow:  # wrap the outside, not the cavity
-        hull = ObjectSDF(solid_hull(obj))
-        sdf, target = hull, hull
+        hull = solid_hull(obj, parts)  # parts: the vessel's own primitives (None: all)
+        sdf = ObjectSDF(hull)
+        target = sdf if parts is None else ObjectSDF(hull, (0,))  # the pads: not the handle
         thumb_target = ObjectSDF(obj, parts) if thumb_on_rim else None
     q0 = np.clip(0.5 * (SYNERGIES[grasp_type] + SYNERGIES["open"]), *HINGE_LIMITS.T)
+    if thumb_start is not None:
+        q0[16:] = np.clip(thumb_start, *HINGE_LIMITS[16:].T)
     extent = 0.5 * np.abs(hi - lo) @ np.abs(a) + 0.01
     noms = _tilted_starts(geo, grasp_type, a, axis, site, extent, q0, table, oppose)
 
@@ -368,7 +421,7 @@ def synthesize_grasp(
     try:
         q, rotvec, pos, rot0, app = _starts(rng, n_restarts, q0, noms, grasp_type, axis)
         prob = _Problem(geo, sdf, target, grasp_type, fingers, app, site, axis, table, squeeze_m,
-                        envelop, thumb_target, oppose, tuple(obstacles))
+                        envelop, thumb_target, oppose, tuple(obstacles), wrap)
         q, rotvec, pos, total = _optimise(prob, q, rotvec, pos, rot0, n_iters)
         best = int(np.argmin(total))
         with torch.no_grad():
@@ -506,6 +559,10 @@ def synthesize_task_grasp(task_name: str, rng: np.random.Generator, **kwargs: An
     kwargs.setdefault("thumb_on_rim", task.name in _TASK_THUMB_RIM)
     if task.name in _TASK_OPPOSE:
         kwargs.setdefault("oppose", True)
+    if task.name in _TASK_SITES:
+        kwargs.setdefault("site", _TASK_SITES[task.name])
+    kwargs.setdefault("wrap", task.name in _TASK_WRAP)
+    kwargs.setdefault("thumb_start", _TASK_THUMB_START.get(task.name))
     approach = tf[:3, :3].T @ np.array(task.approach_dir)
     return synthesize_grasp(task.manipulated.object_name, task.grasp_type, rng, approach,
                             world_from_object=tf, **kwargs)  # type: ignore[arg-type]

@@ -53,11 +53,15 @@ def at(pose: Pose, xy: tuple[float, float], z: float) -> Pose:
 Segment = tuple[str, float, Pose]
 
 
-def _pour(task: TaskSpec, tilt_rad: float, lift_m: float = 0.12) -> list[Segment]:
-    """Lift, carry next to the target, tilt towards it about the rim, hold, untilt, put back."""
+def _pour(task: TaskSpec, tilt_rad: float, lift_m: float = 0.12,
+          towards_xy: tuple[float, float] | None = None) -> list[Segment]:
+    """Lift, carry next to the target, tilt towards it about the rim, hold, untilt, put back.
+
+    ``towards_xy``: the pour's horizontal direction (world; default from the start towards the
+    target): the container is carried to the target's side opposite to it."""
     init = _initial(task)
     target = np.asarray(next(o for o in task.objects if o.role == "target").initial_pos, float)
-    towards = target[:2] - init[0][:2]
+    towards = target[:2] - init[0][:2] if towards_xy is None else np.array(towards_xy, float)
     towards /= np.linalg.norm(towards)
     beside = target[:2] - 0.11 * towards  # container next to the target, rim above its edge
     carry = at(init, tuple(beside), 0.14)
@@ -140,7 +144,10 @@ SCRIPTS: dict[str, Callable[[TaskSpec], list[Segment]]] = {
     # wrap (palm on the side, thumb on the rim) lets the tumbler slip 2 cm by the put-back
     "pour_cup": lambda t: _pour(t, np.deg2rad(85.0)),
     "place_orange": _place_orange,
-    "pour_mug": lambda t: _pour(t, np.deg2rad(90.0)),
+    # held by its body like the cup, 85 degrees as well (at 90 it slips 2.1 cm), poured towards +y:
+    # over the fingers, which then carry the 350 g mug from below (towards the glass from the
+    # start, the palm on top, the mug slid out between thumb and fingertips in the tilt)
+    "pour_mug": lambda t: _pour(t, np.deg2rad(85.0), towards_xy=(0.0, 1.0)),
     "use_brush": _use_brush,
     "hammer": _hammer,
     "use_toothbrush": _use_toothbrush,
