@@ -314,7 +314,7 @@ class _Problem:
                 others = self._normals(posed.pads[:, [f for f in self.fingers if f != 0]]).mean(-2)
                 others = others / (others.norm(dim=-1, keepdim=True) + 1e-9)
                 cos = (others * posed.palm_normal).sum(-1)
-                terms["wrap"] = (ROLL_FREE_WRAP_COS - cos).clamp(min=0.0) ** 2
+                terms["palm_wrap"] = (ROLL_FREE_WRAP_COS - cos).clamp(min=0.0) ** 2
         if self.table is not None:
             z = 1000.0 * (pts @ self.table[:3] + self.table[3] - radii) - 1.0  # 1 mm clearance
             terms["table"] = (z.clamp(max=0.0) ** 2).sum(-1)
@@ -339,7 +339,8 @@ class _Problem:
                 offset = lever**2 + (radial**2).sum(-1)
                 terms["site"] = terms["site"] + TRIPOD_LEVER_W / _W["site"] * offset
         terms["prior"] = ((q - self.prior) ** 2).sum(-1)
-        weights = {**_W, "pull": self.pull_w, "roll": ROLL_FREE_W, "wrap": TRIPOD_OPPOSITION_W}
+        weights = {**_W, "pull": self.pull_w, "roll": ROLL_FREE_W,
+                   "palm_wrap": TRIPOD_OPPOSITION_W}  # not the mug's finger "wrap" (_W)
         total = sum(weights[k] * v for k, v in terms.items())
         return total, terms
 
