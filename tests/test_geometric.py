@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from v2p_envs import rotations
 from v2p_envs.demo import DemoValidationError, HumanDemo
 from v2p_envs.paths import data_dir
 from v2p_envs.refine import (
@@ -22,7 +21,14 @@ from v2p_envs.refine import (
 from v2p_envs.refine.model import HandObjectModel
 from v2p_envs.refine.report import relative_error
 from v2p_envs.refine.sdf import PrimitiveSDF
-from v2p_envs.refine.stages import HandState, apply_global, global_stage, local_bounds
+from v2p_envs.refine.smooth import filtered_increments, smooth_relative
+from v2p_envs.refine.stages import (
+    HandState,
+    apply_global,
+    global_stage,
+    increments,
+    local_bounds,
+)
 from v2p_envs.tasks import TASK_NAMES
 
 TRAJ = data_dir("trajectories")
@@ -103,9 +109,6 @@ def test_nearest_contact_propagation_rule() -> None:
     assert nearest_contact(frames)[4] == 2  # ... goes to the earlier frame
 
 
-@pytest.mark.xfail(reason="target not met yet: GT moves ~1.4 mm in the hold and up to ~6 mm in "
-                   "approach frames (GT pads up to 1-3 mm off the surface and closing frames "
-                   "flagged as contact are pulled in)", strict=False)
 def test_gt_is_a_fixed_point(orange_gt: HumanDemo) -> None:
     res = refine_geometric(orange_gt, FAST)
     out = res.demo
@@ -114,6 +117,21 @@ def test_gt_is_a_fixed_point(orange_gt: HumanDemo) -> None:
     assert res.frames.sum() >= 25  # the hold is found
     assert wrist.max() < 1e-3 and kp.mean() < 1e-3, (wrist.max(), kp.mean())
     assert out.source == "refined" and out.history[-1]["stage"] == "refine_geometric"
+    assert res.info["input_consistency"]["consistent"]
+
+
+def test_inconsistent_input_is_refined(orange_gt: HumanDemo) -> None:
+    """The consistency rule does not let a displaced hand through: 1 cm into the orange."""
+    model = HandObjectModel(orange_gt)
+    state = HandState.of(orange_gt)
+    # move the wrist 1 cm towards the object centre in every frame
+    towards = model.obj_pos.numpy() - state.wrist_pos
+    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+    pushed = orange_gt.replace(wrist_pos=state.wrist_pos + 0.01 * towards)
+    res = refine_geometric(pushed, FAST)
+    assert not res.info["input_consistency"]["consistent"]
+    assert res.info["input_consistency"]["max_penetration_m"] > 0.003
+    assert res.info["resolve"]["min_clearance_after_m"] > -0.003
 
 
 def test_global_offset_and_scale_recovered(orange_gt: HumanDemo) -> None:
@@ -134,36 +152,71 @@ def test_global_offset_and_scale_recovered(orange_gt: HumanDemo) -> None:
     assert info["loss_final"] < info["loss_initial"]
 
 
-def test_bounds_and_propagation(orange_gt: HumanDemo) -> None:
+def test_bounds_and_propagation() -> None:
+    gt = _load("place_orange", "gt")
+    first = int(np.flatnonzero(gt.contact.any(1))[0])
+    gt = _clip(gt, first - 30, first + 30)  # 30 approach frames, 30 hold frames
     rng = np.random.default_rng(1)
-    noisy = orange_gt.replace(wrist_pos=orange_gt.wrist_pos + rng.normal(0, 0.004, (40, 3)),
-                              contact=None)
-    cfg = FAST
+    noisy = gt.replace(wrist_pos=gt.wrist_pos + rng.normal(0, 0.004, (60, 3)), contact=None)
+    cfg = dataclasses.replace(FAST, resolve=False)
     res = refine_geometric(noisy, cfg)
     info = res.info
-    x = np.array([info["global"]["scale"], *info["global"]["dT_m"], *info["global"]["dR_rad"]])
+    assert not info["input_consistency"]["consistent"]
+    x = np.array([info["global"]["scale"], *info["global"]["dT_m"], *info["global"]["dR_rad"],
+                  *info["global"]["finger_offset_rad"]])
     lo, hi = cfg.scale_bounds
     assert lo <= x[0] <= hi
     assert np.all(np.abs(x[1:4]) <= cfg.trans_bound_m + 1e-9)
     assert np.all(np.abs(x[4:7]) <= cfg.rot_bound_rad + 1e-9)
-    # recover the per-frame increments relative to the globally aligned hand
+    assert np.all(np.abs(x[7:]) <= cfg.pose_bound_rad + 1e-9)
+    # the increments relative to the globally aligned hand
     model = HandObjectModel(noisy)
     aligned = apply_global(HandState.of(noisy), x, model.camera_centre)
     out = HandState.of(res.demo)
-    dt = out.wrist_pos - aligned.wrist_pos
-    dtheta = out.hand_pose - aligned.hand_pose
-    dr = rotations.matrix_to_axis_angle(np.einsum("tij,tkj->tik", out.wrist_rot,
-                                                  aligned.wrist_rot))
+    frames = res.frames
+    idx = np.flatnonzero(frames)
+    assert (~frames).any() and frames.sum() >= 20
+    total = increments(aligned, frames, idx, HandState(out.hand_pose[idx], out.wrist_rot[idx],
+                                                       out.wrist_pos[idx]))
+    # local-stage increments (relative to the smoothed hand) within the paper's bounds
+    smoothed = smooth_relative(aligned, model.obj_rot.numpy(), model.obj_pos.numpy(), frames,
+                               cfg.smooth_median_frames, cfg.smooth_sigma_frames)
+    local = increments(smoothed, frames, idx, HandState(out.hand_pose[idx], out.wrist_rot[idx],
+                                                        out.wrist_pos[idx]))[idx]
     bound = local_bounds(cfg)
-    assert np.abs(dt).max() <= bound[-1] + 1e-9
-    assert np.abs(dtheta).max() <= cfg.pose_bound_rad + 1e-9
-    assert np.abs(dr).max() <= bound[45] + 1e-6
-    # non-contact frames carry exactly the increment of their nearest contact frame
-    nearest = nearest_contact(res.frames)
-    assert (~res.frames).any()
-    np.testing.assert_allclose(dt, dt[nearest], atol=1e-12)
-    np.testing.assert_allclose(dtheta, dtheta[nearest], atol=1e-12)
-    np.testing.assert_allclose(dr, dr[nearest], atol=1e-9)
+    assert np.abs(local[:, 48:]).max() <= bound[-1] + 1e-9
+    assert np.abs(local[:, :45]).max() <= cfg.pose_bound_rad + 1e-9
+    assert np.abs(local[:, 45:48]).max() <= bound[45] + 1e-6
+    # non-contact frames carry the (run-filtered) increment of their nearest contact frame
+    prop = filtered_increments(total, frames, cfg.smooth_median_frames, cfg.smooth_sigma_frames)
+    nearest = nearest_contact(frames)
+    rest = np.flatnonzero(~frames)
+    got = increments(aligned, frames, rest, HandState(out.hand_pose[rest], out.wrist_rot[rest],
+                                                      out.wrist_pos[rest]))[rest]
+    np.testing.assert_allclose(got[:, 48:], prop[nearest[rest], 48:], atol=1e-12)
+    np.testing.assert_allclose(got[:, :45], prop[nearest[rest], :45], atol=1e-12)
+    np.testing.assert_allclose(got[:, 45:48], prop[nearest[rest], 45:48], atol=1e-9)
+
+
+def test_propagation_filter_and_smoothing_ignore_a_jump() -> None:
+    """A 10-frame tracker jump inside a contact run: the run-median ignores it."""
+    t = np.arange(60)
+    frames = (t >= 10) & (t < 50)
+    delta = np.zeros((60, 3))
+    delta[frames] = 0.002
+    delta[25:35] = 0.08  # the jump
+    out = filtered_increments(delta, frames, 25, 3.0)
+    assert np.abs(out[frames] - 0.002).max() < 1e-9
+    assert np.array_equal(out[~frames], delta[~frames])
+    # the smoothed hand follows the object through the jump
+    rot = np.tile(np.eye(3), (60, 1, 1))
+    obj = np.zeros((60, 3))
+    obj[25:35, 0] = 0.08
+    state = HandState(np.zeros((60, 15, 3)), rot.copy(), np.tile([0.1, 0.0, 0.0], (60, 1)))
+    smooth = smooth_relative(state, rot, obj, frames, 25, 3.0)
+    np.testing.assert_allclose(smooth.wrist_pos[frames] - obj[frames], [[0.1, 0, 0]] * 40,
+                               atol=1e-9)
+    np.testing.assert_array_equal(smooth.wrist_pos[~frames], state.wrist_pos[~frames])
 
 
 def test_ablation_skip_is_identity(orange_gt: HumanDemo) -> None:

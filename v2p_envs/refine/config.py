@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from v2p_envs.refine.contact import SEED_RULE, ContactRule
+from v2p_envs.refine.contact import FINAL_RULE, SEED_RULE, ContactRule
 from v2p_envs.refine.loss import LossWeights
 
 STAGES = ("global", "local")
@@ -19,16 +19,48 @@ class GeometricConfig:
     Paper: ``weights`` (finger weights, thresholds, penalties), ``w_reg``, ``w_sm``, the global
     bounds ``trans_bound_m`` / ``rot_bound_rad`` (per component), the local ``search_factor``
     (times the global bounds) and ``pose_bound_rad``, iteration limits and tolerances.
-    Ours: ``scale_bounds`` (+-3.5 sigma of the hand/object depth-scale ratio of the
-    monocular-error model), the contact rules, the pre-alignment grid, the collision-point
-    ``spacing_m``, the active-set ``active_margin_m``, SDF ``candidates`` per point and the
-    active-set ``max_rounds``; ``global_slack`` / ``global_stride`` (per-frame slack in the
-    global stage, on every ``global_stride``-th contact frame, see
-    :func:`v2p_envs.refine.stages.global_stage`); ``w_proj``, an image-consistency prior of the
-    global stage: ``w_proj * sum_t |pi_t(w_t') - pi_t(w_t)|^2`` over the wrist's normalised
-    image coordinates (camera extrinsics needed), because a monocular estimate is reliable
-    across the image and ambiguous along the rays, and contact alone leaves the hand free to
-    slide along a handle or around a ball. ``stages`` is the ablation switch: ``()`` skips C1.
+
+    Ours (what the paper leaves open, or additions, each with its reason):
+
+    * ``scale_bounds``: +-3.5 sigma of the hand/object depth-scale ratio of the monocular-error
+      model; ``prealign_band_m`` / ``prealign_step``: the contact-free depth pre-alignment grid.
+    * ``seed_rule`` / ``contact_rule``: the contact rules before / after the global stage
+      (:mod:`v2p_envs.refine.contact`). The final rule enters contact at 8 mm and leaves at
+      15 mm (a pad of a monocular hand is ~6.5 mm off by finger noise alone, so a 4 mm entry
+      found a quarter of a hold) and fills gaps of up to 12 frames (the longest object-tracker
+      jump of the error model: a jump takes the object away from a hand that still holds it).
+    * ``spacing_m`` (collision-point spacing), ``active_margin_m``, ``candidates``,
+      ``max_rounds``: the active-set evaluation of the loss (exact at the end of every solve).
+    * ``global_fingers``: a finger-pose offset shared by all frames in the global stage (the
+      estimator's per-demo articulation bias); ``global_points``: the penetration of all
+      collision points enters the global loss (not only the pads); ``global_stride`` /
+      ``global_frames``: the global stage uses every ``global_stride``-th contact frame, at most
+      ``global_frames`` of them; ``global_starts`` / ``global_start_spacing``: starts from the
+      best distinct pre-alignment scales; ``w_proj``, an image-consistency prior of the global
+      stage: ``w_proj * sum_t |pi_t(w_t') - pi_t(w_t)|^2`` over the wrist's normalised image
+      coordinates (camera extrinsics needed), because a monocular estimate is reliable across
+      the image and ambiguous along the rays, and contact alone leaves the hand free to slide
+      along a handle or around a ball (see :func:`v2p_envs.refine.stages.global_stage`);
+      ``w_ray``, a prior ``w_ray * sum_t (r_t . dT)^2`` on the offset's component along each
+      frame's unit ray ``r_t``: in the error model depth errors are scale errors about the
+      camera (6 % per estimator, carried by ``s``) and the offsets are ~5 mm, while ``s`` and
+      an along-ray ``dT`` trade off freely in the contact loss; without it a hollow object (a
+      mug) let the hand slide 6 cm along the rays to a second contact-consistent placement.
+    * ``smooth_median_frames`` / ``smooth_sigma_frames``: the robust temporal filter of the
+      hand's pose relative to the object over contact runs, and of the propagated increments
+      (:mod:`v2p_envs.refine.smooth`).
+    * ``resolve``, ``resolve_trigger_m``, ``resolve_depth_m``, ``resolve_weight``: the hard
+      penetration term ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` added to the local
+      stage, and the resolution pass on every frame still deeper than ``resolve_trigger_m``
+      (:func:`v2p_envs.refine.stages.resolve_stage`): the paper's Phi is free down to 3 mm and
+      prices deeper penetration in metres^2 against a regulariser in radians^2, which leaves
+      curled fingers 5-10 mm inside the object; the depth (1.5 mm) keeps a margin below the
+      3 mm target for the collision points' 6 mm spacing.
+    * ``consistent_skip``: an estimate that is already consistent with the object (contact
+      found, nothing deeper than ``d_pen``, contact pads on average within ``d_pen``) is
+      returned unchanged, so a zero-noise input is a fixed point.
+
+    ``stages`` is the ablation switch: ``()`` skips C1.
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -45,16 +77,28 @@ class GeometricConfig:
     local_tol: float = 1e-7
     stages: tuple[str, ...] = STAGES
     seed_rule: ContactRule = SEED_RULE
-    contact_rule: ContactRule = field(default_factory=ContactRule)
+    contact_rule: ContactRule = FINAL_RULE
     prealign_band_m: float = 0.008
     prealign_step: float = 0.005
     spacing_m: float = 0.006
-    active_margin_m: float = 0.02
+    active_margin_m: float = 0.008
     candidates: int = 4
     max_rounds: int = 4
-    global_slack: bool = True
+    global_fingers: bool = True
+    global_points: bool = True
+    smooth_median_frames: int = 25
+    smooth_sigma_frames: float = 3.0
+    resolve: bool = True
+    resolve_trigger_m: float = 0.0025
+    resolve_depth_m: float = 0.0015
+    resolve_weight: float = 1e2
+    consistent_skip: bool = True
     w_proj: float = 30.0
+    w_ray: float = 100.0
     global_stride: int = 5
+    global_frames: int = 20
+    global_starts: int = 1
+    global_start_spacing: float = 0.03
 
     def __post_init__(self) -> None:
         bad = [s for s in self.stages if s not in STAGES]

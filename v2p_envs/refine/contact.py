@@ -20,7 +20,9 @@ object it holds, where no distance threshold sees contact. So the rule is applie
 on the raw hand after a contact-free depth pre-alignment (:func:`prealign_scale`: the depth scale
 about the camera centre that brings the most fingertip pads within ``prealign_band_m`` of the
 surface over the whole demo) with the loose thresholds, to seed the global stage; then on the
-hand after the global stage with the final thresholds. Both sets are recorded in the history.
+hand after the global stage with the final thresholds.
+Both sets are recorded in the history. The final rule (``FINAL_RULE``) enters contact at
+8 mm, leaves at 15 mm and fills gaps of up to 12 frames (see its comment).
 """
 
 from __future__ import annotations
@@ -56,6 +58,10 @@ class ContactRule:
 
 
 SEED_RULE = ContactRule(on_m=0.015, off_m=0.025)  # before the global stage (residual biases)
+# After the global stage: a monocular hand's pad is ~6.5 mm off by finger noise alone, so
+# contact starts at 8 mm; gaps up to 12 frames (the longest object-tracker jump of the error
+# model, during which the estimated object leaves a hand that still holds it) are filled.
+FINAL_RULE = ContactRule(on_m=0.008, off_m=0.015, max_gap=12)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

@@ -4,9 +4,13 @@
 independently from one camera (paper, "Geometric Constraint" and appendix "Geometric & Physical
 Constraints") and moves the *hand* onto the *object* (the object track is kept as estimated):
 
+0. **Consistency check** (ours): an estimate whose hand already touches the object (contact
+   frames found, no point deeper than ``d_pen``, contact pads on average within ``d_pen`` of
+   the surface) has nothing to resolve and is returned unchanged, so a zero-noise input is a
+   fixed point. The verdict and its figures are recorded in the history.
 1. **Contact frames** ``F_c`` (:mod:`v2p_envs.refine.contact`): per-finger flags from fingertip
    pad distances with median smoothing and hysteresis, seeded after a contact-free depth
-   pre-alignment and re-detected after the global stage.
+   pre-alignment (loose thresholds) and re-detected after the global stage (final rule).
 2. **Global stage**: one depth scale ``s`` and rigid offsets ``dT`` (+-0.05 m per axis) and
    ``dR`` (rotation vector, +-0.1 rad per component) for the whole hand trajectory, minimising
    ``sum_{t in F_c} L_c,t + w_reg (|dT|^2 + |dR|^2 + (s - 1)^2)`` (:mod:`v2p_envs.refine.loss`)
@@ -19,16 +23,28 @@ Constraints") and moves the *hand* onto the *object* (the object track is kept a
    centre is the one-parameter correction that keeps the hand's projection. The hand's own size
    (``hand_shape``) and the object are not scaled. ``dR`` turns each frame's hand about its wrist
    in the world frame (``R_t <- exp(dR) R_t``), the form of an estimator's orientation bias.
+   Additions (ours, :class:`~v2p_envs.refine.config.GeometricConfig`): a finger-pose offset
+   shared by all frames (the per-demo articulation bias), the image-consistency prior
+   ``w_proj``, and the stage sees the hand after the relative-pose filter of step 3 on the seed
+   contact runs (the per-frame jitter of a rigid hand would otherwise decide the offset).
 3. **Local stage**: per contact frame, increments of the finger pose ``dtheta`` (15 x 3, +-0.1
    rad), root orientation ``dr`` and translation ``dt`` (search range 0.2 x the global bounds:
    +-0.02 rad, +-0.01 m), minimising ``sum_t L_c,t + w_sm L_s + w_reg |delta|^2`` (w_sm = w_reg
    = 1; at most 2000 iterations, tolerance 1e-7). ``L_s`` is the squared second difference
-   (acceleration x dt^2, metres) of the 21 refined keypoints over consecutive contact frames: the
-   true hand moves smoothly, the estimate jitters. All contact frames are one vectorised problem
-   (batched FK, torch autograd gradients, one L-BFGS-B call).
+   (acceleration x dt^2, metres) of the 21 refined keypoints in the object frame over
+   consecutive contact frames. All contact frames are one vectorised problem (batched FK, torch
+   autograd gradients, one L-BFGS-B call). The increments are taken from the hand after a
+   robust temporal filter of its pose *relative to the object* over each contact run
+   (:mod:`v2p_envs.refine.smooth`: a grasp is near-rigid in the object frame, the two
+   estimators' jitters are not), and the loss has a hard penetration term (ours, see 5).
 4. **Propagation**: a frame outside ``F_c`` takes the increment of its nearest contact frame
    ``t_n = argmin_{i in F_c} |t - i|`` (the earlier one on ties): ``Theta_t = Theta_t^init +
-   (Theta_{t_n}^* - Theta_{t_n}^init)``, with ``Theta^init`` the globally aligned estimate.
+   (Theta_{t_n}^* - Theta_{t_n}^init)``, with ``Theta^init`` the globally aligned estimate; the
+   increments are run-filtered first (one frame's increment carries that frame's jitter).
+5. **Penetration resolution** (ours, :func:`~v2p_envs.refine.stages.resolve_stage`): frames
+   that still penetrate deeper than ``resolve_trigger_m`` (usually frames outside ``F_c`` that
+   took a propagated increment) get increments in the local bounds that minimise the local
+   loss plus ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` on every collision point.
 
 **Distances.** ``dist(v_f, O)`` is the exact signed distance of the pad to the object's primitives
 (:class:`v2p_envs.refine.sdf.PrimitiveSDF`, the same formulas as ``ObjectDef.signed_distance``)
@@ -59,14 +75,18 @@ from v2p_envs.human import FINGERS
 from v2p_envs.refine.config import GeometricConfig
 from v2p_envs.refine.contact import ContactRule, contact_flags, frame_runs, nearest_contact
 from v2p_envs.refine.model import HandObjectModel
+from v2p_envs.refine.smooth import filtered_increments, smooth_relative
 from v2p_envs.refine.stages import (
     HandState,
     apply_global,
     apply_local,
+    clearance_min,
     global_stage,
+    increments,
     local_stage,
     pad_distances,
     prealign,
+    resolve_stage,
 )
 
 STAGE_NAME = "refine_geometric"
@@ -117,15 +137,48 @@ def _detect(model: HandObjectModel, state: HandState, rule: ContactRule
     return flags, used
 
 
+def _rows(state: HandState, idx: np.ndarray) -> HandState:
+    return HandState(state.hand_pose[idx], state.wrist_rot[idx], state.wrist_pos[idx])
+
+
+def _set_rows(state: HandState, idx: np.ndarray, part: HandState) -> None:
+    state.hand_pose[idx], state.wrist_rot[idx], state.wrist_pos[idx] = (
+        part.hand_pose, part.wrist_rot, part.wrist_pos)
+
+
+def _consistency(model: HandObjectModel, state: HandState, cfg: GeometricConfig
+                 ) -> dict[str, Any]:
+    """Is the input already consistent with the object? Contact frames found by the final rule,
+    no point deeper than ``d_pen`` in the object, and the contact pads on average within
+    ``d_pen`` of the surface (the contact band of Phi). Such an estimate has nothing for C1 to
+    resolve (a zero-noise input is a fixed point)."""
+    d = pad_distances(model, state)
+    flags = contact_flags(d, cfg.contact_rule)
+    depth = float(-clearance_min(model, state).min())
+    tip = float(np.abs(d[flags]).mean()) if flags.any() else float("inf")
+    ok = bool(flags.any() and depth <= cfg.weights.d_pen and tip <= cfg.weights.d_pen)
+    return {"consistent": ok, "max_penetration_m": depth, "contact_pad_distance_mean_m": tip,
+            "contact_frames": int(flags.any(1).sum()), "_flags": flags}
+
+
 @contextlib.contextmanager
 def _torch_threads(n: int) -> Iterator[None]:
-    """Run torch ops on ``n`` threads, restoring the previous setting after."""
+    """Run torch ops and the BLAS behind scipy's L-BFGS-B on ``n`` threads, restoring the
+    previous settings after. (On a busy 2-core machine a multi-threaded OpenBLAS made one
+    L-BFGS-B step of a 52-variable problem take 9 ms instead of 0.06 ms.)"""
     import torch
 
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it BLAS keeps its own thread count
+        blas: Any = contextlib.nullcontext()
+    else:
+        blas = threadpool_limits(limits=n, user_api="blas")
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
-        yield
+        with blas:
+            yield
     finally:
         torch.set_num_threads(before)
 
@@ -165,8 +218,22 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
         return GeometricResult(demo, contact, contact.any(1), info)
 
     timings: dict[str, float] = {}
+    if cfg.consistent_skip:
+        t0 = time.perf_counter()
+        verdict = _consistency(model, state0, cfg)
+        info["input_consistency"] = verdict
+        timings["consistency_s"] = time.perf_counter() - t0
+        if verdict["consistent"]:
+            flags = np.asarray(verdict.pop("_flags"))
+            info["skipped"] = ("the estimate is already consistent with the object (see "
+                               "input_consistency): C1 leaves it unchanged")
+            timings["total_s"] = time.perf_counter() - start
+            info["timings_s"] = timings
+            demo = raw.replace(source="refined", contact=flags).with_history(STAGE_NAME, **info)
+            return GeometricResult(demo, flags, flags.any(1), info)
+        verdict.pop("_flags")
     t0 = time.perf_counter()
-    x = np.array([1.0, 0, 0, 0, 0, 0, 0])
+    x = np.r_[1.0, np.zeros(51)]
     candidates = [1.0]
     if "global" in cfg.stages:
         _, info["prealign"] = prealign(model, state0, cfg)
@@ -191,24 +258,39 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
                             "n_frames": int(seed.any(1).sum())}
     timings["contact_seed_s"] = time.perf_counter() - t0
     state1, contact = state0, seed
+    obj_rot, obj_pos = model.obj_rot.numpy(), model.obj_pos.numpy()
+
+    def smooth(state: HandState, flags: np.ndarray) -> HandState:
+        return smooth_relative(state, obj_rot, obj_pos, flags.any(1), cfg.smooth_median_frames,
+                               cfg.smooth_sigma_frames)
+
     if "global" in cfg.stages and seed.any():
         t0 = time.perf_counter()
         idx = np.flatnonzero(seed.any(1))
-        x_pre = x.copy()
-        x, g1 = global_stage(model, state0, idx, seed[idx], cfg, x)
+        state0s = smooth(state0, seed)  # the global stage sees the hand without its jitter
+        # Several starts: the seed scale and the next-best distinct pre-alignment scales (a
+        # hollow or multi-part object, such as a mug, has more than one contact-consistent
+        # placement along the rays); the lowest final loss on the same seed frames wins.
+        starts = [float(x[0])]
+        for c in candidates:
+            if len(starts) >= cfg.global_starts:
+                break
+            if min(abs(c - v) for v in starts) >= cfg.global_start_spacing:
+                starts.append(float(c))
+        best = None
+        for s0 in starts:
+            xs, gs = global_stage(model, state0s, idx, seed[idx], cfg, np.r_[s0, np.zeros(51)])
+            gs["start_scale"] = s0
+            if best is None or gs["loss_final"] < best[1]["loss_final"]:
+                best = (xs, gs)
+        x, g1 = best
+        g1["starts"] = starts
+        contact, final_rule = _detect(model, apply_global(state0s, x, model.camera_centre),
+                                      cfg.contact_rule)
         state1 = apply_global(state0, x, model.camera_centre)
-        contact, final_rule = _detect(model, state1, cfg.contact_rule)
-        if contact.any():  # re-solve on the final contact frames from the seed solution and
-            idx = np.flatnonzero(contact.any(1))  # from the pre-alignment; keep the better
-            x, g2 = global_stage(model, state0, idx, contact[idx], cfg, x)
-            xb, g2b = global_stage(model, state0, idx, contact[idx], cfg, x_pre)
-            if g2b["loss_final"] < g2["loss_final"]:
-                x, g2 = xb, g2b | {"start": "prealign"}
-            state1 = apply_global(state0, x, model.camera_centre)
-        else:
-            g2 = None
         info["global"] = {"scale": float(x[0]), "dT_m": x[1:4].tolist(), "dR_rad": x[4:7].tolist(),
-                          "seed_solve": g1, "final_solve": g2}
+                          "finger_offset_rad": x[7:52].tolist(),
+                          "solve": g1}
         timings["global_s"] = time.perf_counter() - t0
     elif "global" not in cfg.stages:
         contact, final_rule = _detect(model, state0, cfg.contact_rule)
@@ -222,14 +304,33 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
     if "local" in cfg.stages and frames.any():
         t0 = time.perf_counter()
         idx = np.flatnonzero(frames)
-        delta_c, info["local"] = local_stage(model, state1, idx, contact[idx], cfg)
-        delta = np.zeros((raw.n_frames, 51))
-        delta[idx] = delta_c
-        nearest = nearest_contact(frames)
-        delta = delta[nearest]
-        info["local"]["propagation"] = "nearest contact frame (earlier on ties)"
-        state = apply_local(state1, delta)
+        smoothed = smooth(state1, contact)
+        timings["smooth_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        delta_c, info["local"] = local_stage(model, smoothed, idx, contact[idx], cfg)
         timings["local_s"] = time.perf_counter() - t0
+        local = apply_local(_rows(smoothed, idx), delta_c)
+        total = increments(state1, frames, idx, local)
+        prop = filtered_increments(total, frames, cfg.smooth_median_frames,
+                                   cfg.smooth_sigma_frames)
+        nearest = nearest_contact(frames)
+        state = apply_local(state1, prop[nearest])
+        _set_rows(state, idx, local)
+        info["local"]["smoothing"] = {"median_frames": cfg.smooth_median_frames,
+                                      "sigma_frames": cfg.smooth_sigma_frames}
+        info["local"]["propagation"] = ("nearest contact frame (earlier on ties), of the "
+                                        "run-filtered increments")
+    if cfg.resolve and frames.any():
+        t0 = time.perf_counter()
+        before = clearance_min(model, state)
+        bad = np.flatnonzero(before < -cfg.resolve_trigger_m)
+        info["resolve"] = {"frames": bad.tolist(), "min_clearance_before_m": float(before.min())}
+        if bad.size:
+            delta_r, info["resolve"]["solve"] = resolve_stage(model, state, bad, contact[bad],
+                                                              cfg)
+            _set_rows(state, bad, apply_local(_rows(state, bad), delta_r))
+        info["resolve"]["min_clearance_after_m"] = float(clearance_min(model, state).min())
+        timings["resolve_s"] = time.perf_counter() - t0
     if not frames.any():
         info["warning"] = "no contact frames found: the hand was not moved by the contact stages"
     timings["total_s"] = time.perf_counter() - start

@@ -49,11 +49,16 @@ class HandState:
 
 
 def apply_global(state: HandState, x: np.ndarray, centre: np.ndarray) -> HandState:
-    """The global transform x = [s, dT (3), dR (3)]: wrist ``C + s (w - C) + dT`` about the
-    per-frame pivots ``centre`` (T, 3), orientation ``exp(dR) R``, finger pose unchanged."""
-    rot = np.asarray(rotations.axis_angle_to_matrix(np.asarray(x[4:7], float)))
+    """The global transform x = [s, dT (3), dR (3)] or [s, dT, dR, dθ (45)]: wrist
+    ``C + s (w - C) + dT`` about the per-frame pivots ``centre`` (T, 3), orientation
+    ``exp(dR) R``, finger pose ``θ + dθ`` (the shared finger offset; unchanged without it)."""
+    x = np.asarray(x, float)
+    rot = np.asarray(rotations.axis_angle_to_matrix(x[4:7]))
     pos = centre + x[0] * (state.wrist_pos - centre) + x[1:4]
-    return HandState(state.hand_pose.copy(), np.einsum("ij,tjk->tik", rot, state.wrist_rot), pos)
+    theta = state.hand_pose.copy()
+    if len(x) > 7:
+        theta = theta + x[7:52].reshape(1, 15, 3)
+    return HandState(theta, np.einsum("ij,tjk->tik", rot, state.wrist_rot), pos)
 
 
 def apply_local(state: HandState, delta: np.ndarray) -> HandState:
@@ -69,6 +74,18 @@ def local_bounds(cfg: GeometricConfig) -> np.ndarray:
     r = cfg.search_factor
     return np.r_[np.full(45, cfg.pose_bound_rad), np.full(3, r * cfg.rot_bound_rad),
                  np.full(3, r * cfg.trans_bound_m)]
+
+
+def increments(init: HandState, frames: np.ndarray, idx: np.ndarray, part: HandState
+               ) -> np.ndarray:
+    """Increments (T, 51) [dθ, dr, dt] of ``part`` (the states of frames ``idx``) relative to
+    ``init`` (as :func:`apply_local` applies them); zero outside ``idx``."""
+    out = np.zeros((len(frames), 51))
+    out[idx, :45] = (part.hand_pose - init.hand_pose[idx]).reshape(len(idx), 45)
+    rel = np.einsum("tij,tkj->tik", part.wrist_rot, init.wrist_rot[idx])
+    out[idx, 45:48] = np.asarray(rotations.matrix_to_axis_angle(rel))
+    out[idx, 48:] = part.wrist_pos - init.wrist_pos[idx]
+    return out
 
 
 class _Active:
@@ -93,16 +110,30 @@ class _Active:
         return x[:, 0:1] * rot[:, 0] + x[:, 1:2] * rot[:, 1] + x[:, 2:3] * rot[:, 2]
 
     def losses(self, model: HandObjectModel, pads: Any, points: Any, contact: Any,
-               point_w: Any, finger_w: Any, w: LossWeights) -> Any:
-        """Per-frame contact loss (F,): pads (F, 5, 3), the active points (A, 3)."""
+               point_w: Any, finger_w: Any, w: LossWeights, dists: Any = None) -> Any:
+        """Per-frame contact loss (F,): pads (F, 5, 3), the active points (A, 3) (or their
+        precomputed ``dists`` = :meth:`distances`)."""
         torch = _torch()
-        pad_d = model.sdf(model.to_object(pads, self.frames), self.pad_cand)
+        pad_d, clear = dists if dists is not None else self.distances(model, pads, points)
         zeros = torch.zeros(pad_d.shape[:1] + (1,), dtype=pad_d.dtype)
         per = contact_loss(pad_d, contact, zeros, zeros, finger_w, w)
         if self.n:
-            clear = model.sdf(self._local(model, points), self.point_cand) - model.radii[self.si]
             per = per.index_add(0, self.fi, point_w[self.si] * penetration_cost(clear, w))
         return per
+
+    def distances(self, model: HandObjectModel, pads: Any, points: Any) -> tuple[Any, Any]:
+        """Pad signed distances (F, 5) and active-point clearances (A,)."""
+        pad_d = model.sdf(model.to_object(pads, self.frames), self.pad_cand)
+        clear = (model.sdf(self._local(model, points), self.point_cand) - model.radii[self.si]
+                 if self.n else pads.new_zeros(0))
+        return pad_d, clear
+
+
+def _hard(d: Any, w: Any, cfg: GeometricConfig) -> Any:
+    """``resolve_weight * sum w relu(-d - resolve_depth_m)^2`` (0 without ``cfg.resolve``)."""
+    if not cfg.resolve:
+        return d.new_zeros(())
+    return cfg.resolve_weight * (w * (-d - cfg.resolve_depth_m).clamp(min=0.0) ** 2).sum()
 
 
 def _exact_losses(model: HandObjectModel, frames: Any, pads: Any, points: Any, contact: Any,
@@ -194,9 +225,10 @@ class _Problem:
     ``w = C + s (w0 - C) + dT + dt``, ``R = exp(dr) exp(dR) R0``, ``θ = θ0 + dθ``."""
 
     def __init__(self, model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
-                 contact: np.ndarray, cfg: GeometricConfig) -> None:
+                 contact: np.ndarray, cfg: GeometricConfig, points: bool = True) -> None:
         torch = _torch()
         self.model, self.cfg, self.w = model, cfg, cfg.weights
+        self.use_points = points
         self.n = n = len(frame_idx)
         self.frames = torch.as_tensor(frame_idx)
         self.theta, self.rot, self.pos = state.tensors(self.frames)
@@ -204,9 +236,13 @@ class _Problem:
         self.contact = torch.as_tensor(contact, dtype=torch.float64)
         self.finger_w = torch.as_tensor(self.w.finger_weights, dtype=torch.float64)
         self.point_w = model.point_weights(self.w.finger_weights)
+        if not points:  # pads only: the paper's L_c over the fingertips v_f
+            self.point_w = self.point_w * 0.0
         self.pad_rows = torch.arange(n)[:, None].expand(n, 5)
         self.pad_ids = model.pad_ids[None].expand(n, 5)
         ext = model.demo.camera_extrinsics
+        ray = self.pos - self.centre
+        self.ray = ray / ray.norm(dim=-1, keepdim=True)  # unit ray to each raw wrist
         self.cam_rot = None if ext is None else torch.as_tensor(np.array(ext[frame_idx, :3, :3]))
         self.uv0 = None if ext is None else self._project(self.pos)
 
@@ -238,17 +274,38 @@ class _Problem:
         return active.losses(self.model, pads, pts, self.contact, self.point_w, self.finger_w,
                              self.w).sum()
 
+    def hard(self, active: _Active, dists: tuple[Any, Any]) -> Any:
+        """The hard penetration term (ours, ``resolve_weight``, ``resolve_depth_m``; see
+        :func:`resolve_stage`) on the pads and the active points."""
+        pad_d, clear = dists
+        out = _hard(pad_d, self.finger_w, self.cfg)
+        if active.n:
+            out = out + _hard(clear, self.point_w[active.si], self.cfg)
+        return out
+
+    def hard_exact(self, pads: Any, pts: Any) -> float:
+        torch = _torch()
+        if not self.cfg.resolve:
+            return 0.0
+        with torch.no_grad():
+            pad_d = self.model.signed_distance(pads, self.frames)
+            clear = self.model.signed_distance(pts, self.frames) - self.model.radii
+            return float(_hard(pad_d, self.finger_w, self.cfg)
+                         + _hard(clear, self.point_w, self.cfg))
+
     def active(self, x: Any, d: Any) -> _Active:
         torch = _torch()
         with torch.no_grad():
             pads, pts, _ = self.posed(x, d)
-        return _Active(self.model, self.frames, pads, pts, self.cfg.active_margin_m,
-                       self.cfg.candidates)
+        margin = self.cfg.active_margin_m if self.use_points else -np.inf
+        return _Active(self.model, self.frames, pads, pts, margin, self.cfg.candidates)
 
     def global_reg(self, x: Any) -> Any:
         """The paper's ``w_reg (|dT|^2 + |dR|^2 + (s - 1)^2)`` plus, with ``w_proj`` and known
         extrinsics, the image-consistency prior on the wrist (see :class:`GeometricConfig`)."""
         out = self.cfg.w_reg * ((x[1:4] ** 2).sum() + (x[4:7] ** 2).sum() + (x[0] - 1.0) ** 2)
+        if self.cfg.w_ray > 0:  # the offset's component along each frame's ray
+            out = out + self.cfg.w_ray * ((self.ray * x[1:4]).sum(-1) ** 2).sum()
         if self.cfg.w_proj > 0 and self.cam_rot is not None:
             wrist = self.centre + x[0] * (self.pos - self.centre) + x[1:4]
             out = out + self.cfg.w_proj * ((self._project(wrist) - self.uv0) ** 2).sum()
@@ -275,8 +332,9 @@ class _Problem:
 
 def _global_scaling(cfg: GeometricConfig) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = cfg.scale_bounds
-    mid = np.array([(lo + hi) / 2, 0, 0, 0, 0, 0, 0])
-    half = np.r_[(hi - lo) / 2, np.full(3, cfg.trans_bound_m), np.full(3, cfg.rot_bound_rad)]
+    mid = np.r_[(lo + hi) / 2, np.zeros(51)]
+    half = np.r_[(hi - lo) / 2, np.full(3, cfg.trans_bound_m), np.full(3, cfg.rot_bound_rad),
+                 np.full(45, cfg.pose_bound_rad)]
     return mid, half
 
 
@@ -287,35 +345,38 @@ def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray
                  contact: np.ndarray, cfg: GeometricConfig, x0: np.ndarray | None = None
                  ) -> tuple[np.ndarray, dict[str, Any]]:
     """Stage 1 on contact frames ``frame_idx`` (F,) with flags ``contact`` (F, 5): returns
-    x = [s, dT (3), dR (3)] and a summary (losses, iterations, rounds).
+    x = [s, dT (3), dR (3), dθ (45)] and a summary (losses, iterations, rounds).
 
-    With ``cfg.global_slack`` the contact loss of each frame is evaluated after that frame's own
-    best local increment (bounded as in the local stage, regularised with ``w_reg``, solved
-    jointly with x and then discarded): a rigid hand with noisy finger articulation penetrates
-    the object at the right alignment, and the asymmetric penalty (200 vs 10) would otherwise
-    pull the whole trajectory away from the object. ``cfg.global_stride`` subsamples the
-    contact frames of this stage (x has 7 degrees of freedom; every frame is not needed).
+    ``dθ`` (with ``cfg.global_fingers``; zeros otherwise) is one finger-pose offset shared by
+    every frame (bounded by ``pose_bound_rad``, regularised with ``w_reg``): a monocular hand
+    estimator's articulation error is largely a per-demo bias (the error model's
+    ``finger_bias_rad`` is twice its per-frame jitter), and a rigid hand with biased fingers
+    penetrates the object at the right alignment, so the asymmetric penalty (200 vs 10) would
+    pull the whole trajectory off the object. ``cfg.global_stride`` subsamples the contact frames
+    of this stage (x has 52 degrees of freedom; every frame is not needed).
     """
     torch = _torch()
-    sel = np.arange(0, len(frame_idx), max(1, cfg.global_stride))
-    prob = _Problem(model, state, frame_idx[sel], contact[sel], cfg)
+    stride = max(cfg.global_stride, int(np.ceil(len(frame_idx) / cfg.global_frames)))
+    sel = np.arange(0, len(frame_idx), stride)
+    prob = _Problem(model, state, frame_idx[sel], contact[sel], cfg, cfg.global_points)
     n = prob.n
     mid, half = _global_scaling(cfg)
+    nx = 52 if cfg.global_fingers else 7
+    mid, half = mid[:nx], half[:nx]
     mid_t, half_t = torch.as_tensor(mid), torch.as_tensor(half)
-    bound_t = torch.as_tensor(local_bounds(cfg))
-    slack = cfg.global_slack
-    x = np.array([1.0, 0, 0, 0, 0, 0, 0]) if x0 is None else np.array(x0, float)
-    z = np.clip((x - mid) / half, -1.0, 1.0)
-    if slack:
-        z = np.r_[z, np.zeros(n * 51)]
+    x = np.r_[1.0, np.zeros(51)] if x0 is None else np.r_[np.asarray(x0, float), np.zeros(52)][:52]
+    z = np.clip((x[:nx] - mid) / half, -1.0, 1.0)
 
     def split(zt: Any) -> tuple[Any, Any]:
-        xt = mid_t + half_t * zt[:7]
-        return xt, (zt[7:].reshape(n, 51) * bound_t if slack else None)
+        xt = mid_t + half_t * zt
+        if nx == 7:
+            return xt, None
+        d = torch.cat([xt[7:], xt.new_zeros(6)])[None].expand(n, 51)
+        return xt[:7], d
 
     def prior(xt: Any, d: Any) -> Any:
         out = prob.global_reg(xt)
-        return out + cfg.w_reg * (d * d).sum() if d is not None else out
+        return out + cfg.w_reg * (d[0] * d[0]).sum() if d is not None else out
 
     def exact(zv: np.ndarray) -> float:
         with torch.no_grad():
@@ -334,11 +395,11 @@ def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray
 
         return fun
 
-    info: dict[str, Any] = {"frames": int(len(frame_idx)), "frames_used": n, "slack": slack,
-                            "loss_initial": exact(z)}
+    info: dict[str, Any] = {"frames": int(len(frame_idx)), "frames_used": n,
+                            "finger_offset": bool(cfg.global_fingers), "loss_initial": exact(z)}
     z = _rounds(fun_of, exact, start, z, cfg.global_maxiter, cfg.global_tol, cfg.max_rounds,
                 info)
-    return mid + half * z[:7], info
+    return np.r_[mid + half * z, np.zeros(52 - nx)], info
 
 
 # --------------------------------------------------------------------------- local stage
@@ -357,7 +418,12 @@ def local_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
         d = zt.reshape(n, 51) * bound_t
         pads, pts, kp = prob.posed(None, d, active)
         extra = cfg.w_reg * (d * d).sum() + cfg.w_sm * prob.smoothness(kp)
-        return prob.contact_loss(pads, pts, active), extra
+        if active is None:
+            return prob.contact_loss(pads, pts, None), extra + prob.hard_exact(pads, pts)
+        dists = active.distances(model, pads, pts)
+        per = active.losses(model, pads, pts, prob.contact, prob.point_w, prob.finger_w,
+                            prob.w, dists)
+        return per.sum(), extra + prob.hard(active, dists)
 
     def exact_parts(zv: np.ndarray) -> tuple[float, float]:
         with torch.no_grad():
@@ -387,3 +453,59 @@ def local_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
                        "trans_m": float(np.abs(delta[:, 48:]).max(initial=0))}
     info["at_bound_fraction"] = float((np.abs(z) >= 1 - 1e-9).mean())
     return delta, info
+
+
+# --------------------------------------------------------------------------- resolution pass
+
+
+def resolve_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
+                  contact: np.ndarray, cfg: GeometricConfig
+                  ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Penetration resolution (ours) on frames ``frame_idx`` (F,) with flags ``contact``:
+    increments (F, 51) in the local stage's bounds minimising ``sum_t L_c,t + w_reg |delta|^2 +
+    resolve_weight * sum_points w_p relu(-clear - resolve_depth_m)^2`` over every collision
+    point and pad. The paper's ``L_c`` lets a point sink ``d_pen`` = 3 mm for free and prices
+    deeper penetration in metres^2 against a regulariser in radians^2, so a finger that the
+    estimator curled 0.2 rad into the object stays 5-10 mm inside it; this pass is the hard
+    version of the same constraint, and only runs on frames that still penetrate deeper than
+    ``resolve_trigger_m`` after propagation."""
+    torch = _torch()
+    prob = _Problem(model, state, frame_idx, contact, cfg)
+    n = prob.n
+    bound = local_bounds(cfg)
+    bound_t = torch.as_tensor(bound)
+
+    def objective(zt: Any, active: _Active | None) -> Any:
+        d = zt.reshape(n, 51) * bound_t
+        pads, pts, _ = prob.posed(None, d, active)
+        reg = cfg.w_reg * (d * d).sum()
+        if active is None:
+            return prob.contact_loss(pads, pts, None) + prob.hard_exact(pads, pts) + float(reg)
+        dists = active.distances(model, pads, pts)
+        per = active.losses(model, pads, pts, prob.contact, prob.point_w, prob.finger_w,
+                            prob.w, dists)
+        return per.sum() + reg + prob.hard(active, dists)
+
+    def exact(zv: np.ndarray) -> float:
+        with torch.no_grad():
+            return float(objective(torch.as_tensor(zv), None))
+
+    def start(zv: np.ndarray) -> _Active:
+        return prob.active(None, torch.as_tensor(zv).reshape(n, 51) * bound_t)
+
+    z = np.zeros(n * 51)
+    info: dict[str, Any] = {"frames": n, "loss_initial": exact(z)}
+    z = _rounds(lambda active: (lambda zt: objective(zt, active)), exact, start, z,
+                cfg.local_maxiter, cfg.local_tol, cfg.max_rounds, info)
+    return z.reshape(n, 51) * bound, info
+
+
+def clearance_min(model: HandObjectModel, state: HandState) -> np.ndarray:
+    """The smallest collision-point clearance (T,) of each frame (metres; < 0 penetrates)."""
+    torch = _torch()
+    with torch.no_grad():
+        pads, pts = model.all_points(model.frames(*state.tensors()))
+        frames = torch.arange(model.n_frames)
+        clear = model.signed_distance(pts, frames) - model.radii
+        pad_d = model.signed_distance(pads, frames)
+        return torch.minimum(clear.min(-1).values, pad_d.min(-1).values).numpy()
