@@ -55,6 +55,11 @@ class PrimitiveSDF:
         self.size = torch.as_tensor(size, dtype=dtype)
         self.kind = torch.as_tensor([_KINDS.index(p.kind) for p in prims])
         self.kinds_present = sorted({_KINDS.index(p.kind) for p in prims})
+        kinds = np.array([_KINDS.index(p.kind) for p in prims])
+        self._by_kind = [(k, torch.as_tensor(np.flatnonzero(kinds == k)))
+                         for k in self.kinds_present]
+        perm = np.concatenate([np.flatnonzero(kinds == k) for k in self.kinds_present])
+        self._order = torch.as_tensor(np.argsort(perm))  # cat-by-kind -> primitive order
 
     def distances(self, points: Any, prims: Any = None) -> Any:
         """Per-primitive signed distances (..., k) of object-frame points (..., 3): all primitives
@@ -62,7 +67,12 @@ class PrimitiveSDF:
         torch = _torch()
         if prims is None:  # one matmul against all primitives' rotations side by side
             local = (points @ self.rot_cat).unflatten(-1, (self.n, 3)) - self.offset
-            size, kind = self.size, self.kind
+            if len(self.kinds_present) == 1:
+                return self._kind(self.kinds_present[0], local, self.size)
+            # each kind's formula on its own primitives only, back in primitive order
+            parts = [self._kind(k, local[..., idx, :], self.size[idx])
+                     for k, idx in self._by_kind]
+            return torch.cat(parts, -1)[..., self._order]
         else:  # elementwise: faster than batched 3x3 matmuls on CPU
             rot = self.rot[prims]  # (..., k, 3, 3); local_j = sum_i x_i R_ij
             x = points[..., None, :]
