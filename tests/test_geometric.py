@@ -152,6 +152,18 @@ def test_global_offset_and_scale_recovered(orange_gt: HumanDemo) -> None:
     assert info["loss_final"] < info["loss_initial"]
 
 
+def test_global_stage_fixed_scale(orange_gt: HumanDemo) -> None:
+    """The fallback of the acceptance test: the scale is held, the offsets still move."""
+    model = HandObjectModel(orange_gt)
+    state = HandState.of(orange_gt)
+    wrong = apply_global(state, np.array([1.0, 0.006, -0.004, 0.0, 0, 0, 0]),
+                         model.camera_centre)
+    idx = np.flatnonzero(orange_gt.contact.any(1))
+    x, info = global_stage(model, wrong, idx, orange_gt.contact[idx], FAST, fixed_scale=1.0)
+    assert x[0] == 1.0 and info["fixed_scale"] == 1.0 and len(x) == 52
+    assert info["loss_final"] < info["loss_initial"]
+
+
 def test_bounds_and_propagation() -> None:
     gt = _load("place_orange", "gt")
     first = int(np.flatnonzero(gt.contact.any(1))[0])

@@ -35,12 +35,15 @@ class GeometricConfig:
       estimator's per-demo articulation bias); ``global_points``: the penetration of all
       collision points enters the global loss (not only the pads); ``global_stride`` /
       ``global_frames``: the global stage uses every ``global_stride``-th contact frame, at most
-      ``global_frames`` of them; ``global_starts`` / ``global_start_spacing``: starts from the
-      best distinct pre-alignment scales; ``w_proj``, an image-consistency prior of the global
-      stage: ``w_proj * sum_t |pi_t(w_t') - pi_t(w_t)|^2`` over the wrist's normalised image
-      coordinates (camera extrinsics needed), because a monocular estimate is reliable across
-      the image and ambiguous along the rays, and contact alone leaves the hand free to slide
-      along a handle or around a ball (see :func:`v2p_envs.refine.stages.global_stage`);
+      ``global_frames`` of them; ``global_starts`` / ``global_starts_max`` /
+      ``global_start_spacing``: starts from the best distinct pre-alignment scales, with an
+      acceptance test (the solve keeps at least the pre-alignment's count of pads in its band
+      over the whole demo; see :mod:`v2p_envs.refine.geometric`); ``w_proj``, an
+      image-consistency prior of the global stage: ``w_proj * sum_t |pi_t(w_t') - pi_t(w_t)|^2``
+      over the wrist's normalised image coordinates (camera extrinsics needed), because a
+      monocular estimate is reliable across the image and ambiguous along the rays, and contact
+      alone leaves the hand free to slide along a handle or around a ball (see
+      :func:`v2p_envs.refine.stages.global_stage`);
       ``w_ray``, a prior ``w_ray * sum_t (r_t . dT)^2`` on the offset's component along each
       frame's unit ray ``r_t``: in the error model depth errors are scale errors about the
       camera (6 % per estimator, carried by ``s``) and the offsets are ~5 mm, while ``s`` and
@@ -98,6 +101,7 @@ class GeometricConfig:
     global_stride: int = 5
     global_frames: int = 20
     global_starts: int = 1
+    global_starts_max: int = 1
     global_start_spacing: float = 0.03
 
     def __post_init__(self) -> None:

@@ -27,6 +27,11 @@ Constraints") and moves the *hand* onto the *object* (the object track is kept a
    shared by all frames (the per-demo articulation bias), the image-consistency prior
    ``w_proj``, and the stage sees the hand after the relative-pose filter of step 3 on the seed
    contact runs (the per-frame jitter of a rigid hand would otherwise decide the offset).
+   A solve is accepted only if it keeps at least the pre-alignment's count of pads within its
+   band over the whole demo; otherwise (after ``global_starts_max`` starts, 1 by default:
+   further starts were never accepted on the shipped demos) the stage is solved again with
+   the scale held at the pre-alignment's (a hollow mug offered a second contact-consistent
+   placement 3.5 cm along the rays; on hammer and brush the held scale also did better).
 3. **Local stage**: per contact frame, increments of the finger pose ``dtheta`` (15 x 3, +-0.1
    rad), root orientation ``dr`` and translation ``dt`` (search range 0.2 x the global bounds:
    +-0.02 rad, +-0.01 m), minimising ``sum_t L_c,t + w_sm L_s + w_reg |delta|^2`` (w_sm = w_reg
@@ -144,6 +149,13 @@ def _rows(state: HandState, idx: np.ndarray) -> HandState:
 def _set_rows(state: HandState, idx: np.ndarray, part: HandState) -> None:
     state.hand_pose[idx], state.wrist_rot[idx], state.wrist_pos[idx] = (
         part.hand_pose, part.wrist_rot, part.wrist_pos)
+
+
+def _pads_in_band(model: HandObjectModel, state: HandState, x: np.ndarray,
+                  cfg: GeometricConfig) -> int:
+    """Pads within ``prealign_band_m`` of the surface over the whole demo after global x."""
+    d = pad_distances(model, apply_global(state, x, model.camera_centre))
+    return int((np.abs(d) < cfg.prealign_band_m).sum())
 
 
 def _consistency(model: HandObjectModel, state: HandState, cfg: GeometricConfig
@@ -271,20 +283,40 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
         # Several starts: the seed scale and the next-best distinct pre-alignment scales (a
         # hollow or multi-part object, such as a mug, has more than one contact-consistent
         # placement along the rays); the lowest final loss on the same seed frames wins.
+        # A solve is *accepted* when it keeps at least as many pads within the pre-alignment
+        # band over the whole demo as the pre-alignment did (the count the pre-alignment
+        # maximised): a solve that loses them has slid to a placement the rest of the demo
+        # disagrees with. Without an accepted solve from the first ``global_starts`` starts, the
+        # remaining starts (up to ``global_starts_max``) are tried; without any, the stage is
+        # solved again with the scale held at the pre-alignment's.
         starts = [float(x[0])]
         for c in candidates:
-            if len(starts) >= cfg.global_starts:
+            if len(starts) >= cfg.global_starts_max:
                 break
             if min(abs(c - v) for v in starts) >= cfg.global_start_spacing:
                 starts.append(float(c))
-        best = None
-        for s0 in starts:
+        x_pre = x.copy()
+        floor = _pads_in_band(model, state0, x_pre, cfg)
+        best, tried = None, []
+        for i, s0 in enumerate(starts):
+            if i >= cfg.global_starts and best is not None and best[2]:
+                break
             xs, gs = global_stage(model, state0s, idx, seed[idx], cfg, np.r_[s0, np.zeros(51)])
-            gs["start_scale"] = s0
-            if best is None or gs["loss_final"] < best[1]["loss_final"]:
-                best = (xs, gs)
-        x, g1 = best
-        g1["starts"] = starts
+            count = _pads_in_band(model, state0, xs, cfg)
+            ok = count >= floor
+            gs |= {"start_scale": s0, "pads_in_band": count, "accepted": ok}
+            tried.append({k: gs[k] for k in ("start_scale", "pads_in_band", "accepted",
+                                               "loss_final")})
+            if best is None or (ok, -gs["loss_final"]) > (best[2], -best[1]["loss_final"]):
+                best = (xs, gs, ok)
+        x, g1, ok = best
+        if not ok:  # the depth of the pre-alignment, offsets and the rest solved again
+            x, g1 = global_stage(model, state0s, idx, seed[idx], cfg, x_pre,
+                                 fixed_scale=float(x_pre[0]))
+            g1["fallback"] = "no accepted global solve: scale held at the pre-alignment's"
+            g1["pads_in_band"] = _pads_in_band(model, state0, x, cfg)
+        g1["starts"] = tried
+        g1["pads_in_band_prealign"] = floor
         contact, final_rule = _detect(model, apply_global(state0s, x, model.camera_centre),
                                       cfg.contact_rule)
         state1 = apply_global(state0, x, model.camera_centre)

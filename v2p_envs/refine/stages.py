@@ -342,8 +342,8 @@ def _global_scaling(cfg: GeometricConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
-                 contact: np.ndarray, cfg: GeometricConfig, x0: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, dict[str, Any]]:
+                 contact: np.ndarray, cfg: GeometricConfig, x0: np.ndarray | None = None,
+                 fixed_scale: float | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """Stage 1 on contact frames ``frame_idx`` (F,) with flags ``contact`` (F, 5): returns
     x = [s, dT (3), dR (3), dθ (45)] and a summary (losses, iterations, rounds).
 
@@ -369,6 +369,8 @@ def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray
 
     def split(zt: Any) -> tuple[Any, Any]:
         xt = mid_t + half_t * zt
+        if fixed_scale is not None:  # the scale held (the other variables free)
+            xt = torch.cat([xt.new_tensor([fixed_scale]), xt[1:]])
         if nx == 7:
             return xt, None
         d = torch.cat([xt[7:], xt.new_zeros(6)])[None].expand(n, 51)
@@ -399,7 +401,11 @@ def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray
                             "finger_offset": bool(cfg.global_fingers), "loss_initial": exact(z)}
     z = _rounds(fun_of, exact, start, z, cfg.global_maxiter, cfg.global_tol, cfg.max_rounds,
                 info)
-    return np.r_[mid + half * z, np.zeros(52 - nx)], info
+    x = np.r_[mid + half * z, np.zeros(52 - nx)]
+    if fixed_scale is not None:
+        x[0] = fixed_scale
+        info["fixed_scale"] = fixed_scale
+    return x, info
 
 
 # --------------------------------------------------------------------------- local stage
