@@ -16,7 +16,7 @@ from v2p_envs.tasks import get_task
 
 @pytest.fixture(scope="module")
 def orange_arti():
-    return load_reference("place_orange", "arti_mano")
+    return load_reference("place_orange", "arti_mano", "gt_no_c2")
 
 
 def _lifted_frame(robot) -> int:
@@ -43,7 +43,7 @@ def held_tol(report) -> float:
 
 
 def _grasp_model(task: str = "place_orange", hand: str = "allegro"):
-    robot = load_reference(task, hand)
+    robot = load_reference(task, hand, "gt_no_c2")
     spec = get_task(task)
     k = list(robot.object_names).index(spec.manipulated.name)
     f = _lifted_frame(robot)
@@ -78,7 +78,7 @@ def test_repair_lowers_the_objective_and_respects_limits():
 
 
 def test_refine_physical_makes_unstable_frames_hold_and_keeps_the_rest():
-    robot = load_reference("place_orange", "allegro")
+    robot = load_reference("place_orange", "allegro", "gt_no_c2")
     cfg = PhysicalConfig(keyframe_stride=20)
     out = refine_physical(robot, cfg)
     q = out.quality["physical"]
@@ -118,7 +118,7 @@ def test_energy_gradient_matches_finite_differences():
 def test_table_clearance_lifts_every_link_and_keeps_the_grasp():
     from v2p_envs.refine.table_clearance import clear_table, table_violation
 
-    robot = load_reference("place_orange", "xhand")  # retargeted links 6 mm into the table
+    robot = load_reference("place_orange", "xhand", "gt_no_c2")  # links 6 mm into the table
     spec = get_task("place_orange")
     k = list(robot.object_names).index(spec.manipulated.name)
     gm = GraspModel(load_hand("xhand"), get_object(spec.manipulated.object_name),

@@ -52,10 +52,12 @@ class PhysicalConfig:
     clear_table: bool = True
     min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
     table_margin_m: float = 0.001
-    # frames are cleared when a link is deeper than this: a hand resting on the table sinks a few
-    # mm into MuJoCo's soft contact anyway (measured: clearing PourCup-Shadow's 3 mm turned its
-    # successful replay into a loss at step 123), a finger through the table is centimetres
-    table_tolerance_m: float = 0.005
+    # frames are cleared when a link is deeper than this: the table's soft contact absorbs a few
+    # mm (measured: clearing PourCup-Shadow's 3 mm and PlaceOrange-XHand's 8 mm turned their
+    # successful replays into losses at steps 123 and 163); a finger through the table is
+    # centimetres (clearing UseBrush-Inspire's 22 mm: replay 43 -> 200 of 219 steps,
+    # Hammer-XHand's 30 mm: 41 -> 238 of 238)
+    table_tolerance_m: float = 0.010
 
 
 def _runs(frames: np.ndarray) -> list[np.ndarray]:
@@ -213,6 +215,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         if again:
             table_frames = sorted(set(table_frames) | set(again))
             after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
+    refined = _inside_wrist_box(refined)
     refined = _refresh_sites(refined, hand)
     elapsed = time.perf_counter() - t0
     quality = {
@@ -240,6 +243,21 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     quality["max_table_penetration_after_m"] = _max_table_depth(refined, gm_table)
     out = refined.replace(quality={**original.quality, "physical": quality})
     return out.with_history("refine_physical", **history)
+
+
+def _inside_wrist_box(robot: RobotDemo) -> RobotDemo:
+    """Wrist positions clipped 1 mm inside the environments' wrist action box (a correction
+    near the table can push Shadow's low wrist origin out of it: Hammer, 7.6 mm)."""
+    from ..envs.core import WRIST_POS_HI, WRIST_POS_LO
+
+    lo, hi = WRIST_POS_LO + 1e-3, WRIST_POS_HI - 1e-3
+    if ((robot.qpos[:, :3] >= lo) & (robot.qpos[:, :3] <= hi)).all() and (
+            (robot.control_qpos[:, :3] >= lo) & (robot.control_qpos[:, :3] <= hi)).all():
+        return robot
+    qpos, target = robot.qpos.copy(), robot.control_qpos.copy()
+    qpos[:, :3] = np.clip(qpos[:, :3], lo, hi)
+    target[:, :3] = np.clip(target[:, :3], lo, hi)
+    return robot.replace(qpos=qpos, target_qpos=target)
 
 
 def _row(a: np.ndarray, f: int, value: np.ndarray) -> np.ndarray:
