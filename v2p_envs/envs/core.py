@@ -34,8 +34,9 @@ def _clip(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.n
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-start included)
 # Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
-# joint (actuator control) ranges. Wide enough for every shipped reference (tests check).
-WRIST_POS_LO = np.array([-0.7, -0.7, -0.1])
+# joint (actuator control) ranges. Wide enough for every shipped reference (tests check): z from
+# -0.2 m since Shadow's wrist origin (its forearm root) goes 11 cm below the table top on Hammer.
+WRIST_POS_LO = np.array([-0.7, -0.7, -0.2])
 WRIST_POS_HI = np.array([0.7, 0.7, 0.9])
 WRIST_ROT_LIMIT = 4.0
 SHAPE_POINTS = 32

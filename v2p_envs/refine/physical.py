@@ -215,7 +215,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         if again:
             table_frames = sorted(set(table_frames) | set(again))
             after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
-    refined = _inside_wrist_box(refined)
+    refined = _inside_wrist_box(refined, original)
     refined = _refresh_sites(refined, hand)
     elapsed = time.perf_counter() - t0
     quality = {
@@ -245,18 +245,16 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     return out.with_history("refine_physical", **history)
 
 
-def _inside_wrist_box(robot: RobotDemo) -> RobotDemo:
-    """Wrist positions clipped 1 mm inside the environments' wrist action box (a correction
-    near the table can push Shadow's low wrist origin out of it: Hammer, 7.6 mm)."""
+def _inside_wrist_box(robot: RobotDemo, original: RobotDemo) -> RobotDemo:
+    """C2 never moves a wrist further out of the environments' wrist action box than its input
+    was: each position is clipped to the box, widened to the input's own position."""
     from ..envs.core import WRIST_POS_HI, WRIST_POS_LO
 
-    lo, hi = WRIST_POS_LO + 1e-3, WRIST_POS_HI - 1e-3
-    if ((robot.qpos[:, :3] >= lo) & (robot.qpos[:, :3] <= hi)).all() and (
-            (robot.control_qpos[:, :3] >= lo) & (robot.control_qpos[:, :3] <= hi)).all():
-        return robot
     qpos, target = robot.qpos.copy(), robot.control_qpos.copy()
-    qpos[:, :3] = np.clip(qpos[:, :3], lo, hi)
-    target[:, :3] = np.clip(target[:, :3], lo, hi)
+    for new, old in ((qpos, original.qpos), (target, original.control_qpos)):
+        lo = np.minimum(old[:, :3], WRIST_POS_LO + 1e-3)
+        hi = np.maximum(old[:, :3], WRIST_POS_HI - 1e-3)
+        new[:, :3] = np.clip(new[:, :3], lo, hi)
     return robot.replace(qpos=qpos, target_qpos=target)
 
 
