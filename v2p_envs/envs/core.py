@@ -151,6 +151,9 @@ class TrackingCore:
         self.shape = shape_encoding(self.object_def) if self.object_def is not None else None
         self._shape_rows = None if self.shape is None else np.tile(self.shape, (self.n, 1))
         self._ctrl_lo, self._ctrl_hi = self._ctrl_range()
+        n_pts = self.bank.points.shape[1]
+        self._obs_points = np.r_[0, np.arange(n_pts)[self.bank.slices["tips"]],
+                                 [n_pts - 1] if self.task is not None else []].astype(int)
         self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual)
         kernel_terms = [t for t in self.terms if t != "contact"]
         self._alpha = np.array([R.REWARD_TABLE[t].alpha for t in kernel_terms])
@@ -446,6 +449,7 @@ class TrackingCore:
         self.failed_eval |= diverged | (armed & over_eval.any(1))
         truncated = ~terminated & (self.frame >= self.bank.length[self.ref] - 1)
         return {"reward": reward, "terms": dict(zip(self.terms, terms.T, strict=True)),
+                "term_matrix": terms,
                 "errors": errors, "state": s, "terminated": terminated,
                 "truncated": truncated, "success": truncated & ~self.failed_eval,
                 "over": over & armed[:, None], "diverged": diverged}
@@ -542,13 +546,15 @@ class TrackingCore:
         ahead = np.minimum(self._g()[:, None] + self._lookahead, last[:, None])
         pts, rots = s["points"], s["rots"]
         wrist_t = np.swapaxes(rots[:, 0], -1, -2)[:, None]
-        ref_pts = b.points[ahead] - pts[:, None]  # (n, k, P, 3)
+        sel = self._obs_points  # wrist, tips[, object]: the points the observation uses
+        ref_pts = b.points[ahead[:, :, None], sel] - pts[:, None, sel]  # (n, k, S, 3)
+        n_tips = sel.size - 1 - (self.task is not None)
         parts = [
             s["joint_pos"], s["vel"][:, sl["joint_vel"]], pts[:, 0], _rot6(rots[:, 0]),
             s["vel"][:, 0:6],
             ref_pts[:, :, 0].reshape(n, -1),
             _rot6(wrist_t @ b.rots[ahead, 0]).reshape(n, -1),
-            ref_pts[:, :, sl["tips"]].reshape(n, -1),
+            ref_pts[:, :, 1:1 + n_tips].reshape(n, -1),
             (b.joint_pos[ahead] - s["joint_pos"][:, None]).reshape(n, -1),
             (self.frame / np.maximum(b.length[self.ref] - 1, 1))[:, None],
         ]

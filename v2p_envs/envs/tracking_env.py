@@ -65,15 +65,23 @@ def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
     return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n, config=cfg)
 
 
+def _info_keys(core: TrackingCore) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The info keys of the reward terms and errors, made once per core (a step's hot path)."""
+    keys = getattr(core, "_info_keys", None)
+    if keys is None:
+        keys = (tuple(f"reward/{k}" for k in core.terms),
+                tuple(f"error/{k}" for k in core.error_columns))
+        core._info_keys = keys
+    return keys
+
+
 def _info(core: TrackingCore, out: dict[str, Any] | None, i: int) -> dict[str, Any]:
     info: dict[str, Any] = {"frame": int(core.frame[i]), "reference": int(core.ref[i])}
     if out is None:
         return info
-    for key, value in out["terms"].items():
-        info[f"reward/{key}"] = float(value[i])
-    row = out["errors"][i]
-    for k, key in enumerate(core.error_columns):
-        info[f"error/{key}"] = float(row[k])
+    reward_keys, error_keys = _info_keys(core)
+    info.update(zip(reward_keys, out["term_matrix"][i].tolist(), strict=True))
+    info.update(zip(error_keys, out["errors"][i].tolist(), strict=True))
     if out["terminated"][i]:
         info["fail_reasons"] = core.fail_reasons(out, i)
     if out["terminated"][i] or out["truncated"][i]:
