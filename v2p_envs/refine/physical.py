@@ -52,12 +52,15 @@ class PhysicalConfig:
     clear_table: bool = True
     min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
     table_margin_m: float = 0.001
-    # frames are cleared when a link is deeper than this: the table's soft contact absorbs a few
+    # a reference is cleared when a link goes deeper than ``table_tolerance_m`` below the table,
+    # and then every frame deeper than ``table_clear_m``: the table's soft contact absorbs a few
     # mm (measured: clearing PourCup-Shadow's 3 mm and PlaceOrange-XHand's 8 mm turned their
-    # successful replays into losses at steps 123 and 163); a finger through the table is
+    # successful replays into losses at steps 123 and 163), a finger through the table is
     # centimetres (clearing UseBrush-Inspire's 22 mm: replay 43 -> 200 of 219 steps,
-    # Hammer-XHand's 30 mm: 41 -> 238 of 238)
+    # Hammer-XHand's 30 mm: 41 -> 238 of 238), and clearing those only below 1 cm left
+    # UseBrush-XHand at 8 of 219 steps (95 when cleared below 5 mm)
     table_tolerance_m: float = 0.010
+    table_clear_m: float = 0.005
 
 
 def _runs(frames: np.ndarray) -> list[np.ndarray]:
@@ -288,7 +291,7 @@ def _cleared(robot: RobotDemo, gm: GraspModel, k_obj: int, cfg: PhysicalConfig
     qpos = robot.qpos.copy()
     frames, prev = [], None
     for f in range(robot.n_frames):
-        if table_violation(gm, robot.qpos[f]) <= cfg.table_tolerance_m:
+        if table_violation(gm, robot.qpos[f]) <= cfg.table_clear_m:
             prev = None
             continue
         gm.set_object_pose(robot.object_pose[f, k_obj])
