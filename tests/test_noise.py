@@ -17,6 +17,7 @@ from v2p_envs.synth.noise import (
     NoiseParams,
     estimate_errors,
     fallback_camera_extrinsics,
+    manipulated_object_index,
     monocular_estimate,
 )
 
@@ -286,3 +287,15 @@ def test_invalid_arguments() -> None:
         NoiseParams(drop_frames=(0, 2))
     with pytest.raises(ValueError, match="strength"):
         monocular_estimate(make_gt(n=5), 0, strength=-1.0)
+
+
+def test_relative_error_uses_the_tasks_manipulated_object():
+    """The hammer is held 16 cm from its butt, far from its origin: the nearest-origin rule
+    would measure the wrist against its rest or the board; the task names the hammer."""
+    from v2p_envs.paths import data_dir
+
+    gt = HumanDemo.load(data_dir("trajectories") / "hammer" / "human_gt.npz")
+    idx = manipulated_object_index(gt)
+    assert idx.shape == (gt.n_frames,) and (idx == gt.object_names.index("hammer")).all()
+    nearest = manipulated_object_index(dataclasses.replace(gt, task=""))
+    assert (nearest != gt.object_names.index("hammer")).any()  # the fallback rule's failure

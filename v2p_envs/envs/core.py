@@ -151,9 +151,22 @@ class TrackingCore:
         self.shape = shape_encoding(self.object_def) if self.object_def is not None else None
         self._shape_rows = None if self.shape is None else np.tile(self.shape, (self.n, 1))
         self._ctrl_lo, self._ctrl_hi = self._ctrl_range()
+        self._ctrl_half = 0.5 * (self._ctrl_hi - self._ctrl_lo)
+        # per-step constants, made once: the state's velocity gather, the contact weights of
+        # every reference frame (they depend on the reference only), each reference's last row
+        gather = [self.ids.dadr]
+        if task is not None:
+            gather.append(self.ids.obj_dadr + np.arange(6))
+        self._vel_gather = np.concatenate(gather).astype(int)
+        self._omega = (R.proximity_weights(self.bank.tip_surface_m) if task is not None
+                       else None)
+        self._last_row = self.bank.offset + self.bank.length - 1
+        self._phase_den = np.maximum(self.bank.length - 1, 1)
         n_pts = self.bank.points.shape[1]
         self._obs_points = np.r_[0, np.arange(n_pts)[self.bank.slices["tips"]],
                                  [n_pts - 1] if self.task is not None else []].astype(int)
+        self._obs_ref_points = np.ascontiguousarray(self.bank.points[:, self._obs_points])
+        self._obs_ref_rot2 = np.ascontiguousarray(self.bank.rots[..., :2])
         self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual)
         kernel_terms = [t for t in self.terms if t != "contact"]
         self._alpha = np.array([R.REWARD_TABLE[t].alpha for t in kernel_terms])
@@ -329,7 +342,7 @@ class TrackingCore:
     # ------------------------------------------------------------------ actions
     def ctrl_from_action(self, action: np.ndarray) -> np.ndarray:
         a = _clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        return self._ctrl_lo + 0.5 * (a + 1.0) * (self._ctrl_hi - self._ctrl_lo)
+        return self._ctrl_lo + (a + 1.0) * self._ctrl_half
 
     def action_from_ctrl(self, ctrl: np.ndarray) -> np.ndarray:
         return 2.0 * (ctrl - self._ctrl_lo) / (self._ctrl_hi - self._ctrl_lo) - 1.0
@@ -437,7 +450,7 @@ class TrackingCore:
         errors = self.errors(s, g)
         terms = R.kernels(errors, self._alpha, self._weight)
         if self.task is not None:
-            omega = R.proximity_weights(self.bank.tip_surface_m[g])
+            omega = self._omega[g]
             terms = np.concatenate([terms, R.contact_reward(s["tip_force"], omega)[:, None]], 1)
         reward = np.where(diverged, 0.0, terms.sum(1))
         factor = np.where(self.eval_mode, 1.0, self.curriculum_factor())
@@ -452,7 +465,7 @@ class TrackingCore:
                 "term_matrix": terms,
                 "errors": errors, "state": s, "terminated": terminated,
                 "truncated": truncated, "success": truncated & ~self.failed_eval,
-                "over": over & armed[:, None], "diverged": diverged}
+                "over": over & armed[:, None], "diverged": diverged, "g": g}
 
     def fail_reasons(self, out: dict[str, Any], i: int) -> list[str]:
         """Why copy ``i`` terminated in the step that returned ``out``."""
@@ -467,21 +480,16 @@ class TrackingCore:
         ``points`` (n, P, 3) wrist, tips, level-1, level-2[, object]; ``vel`` (n, V) wrist
         linear, wrist angular, joints[, object linear, object angular]; ``rots`` (n, Q, 3, 3)
         wrist[, object]; ``joint_pos``; ``tip_force`` (n, n_tips) N."""
-        ids, b = self.ids, self.bank
-        qpos, qvel, site = self.qpos, self.qvel, self.site_xpos
-        axes = self.xaxis[:, ids.hinge_jnt]
+        ids = self.ids
         rots = self.xmat[:, ids.rot_bodies].reshape(self.n, -1, 3, 3)
-        hv = qvel[:, ids.dadr]
-        vel = np.empty((self.n, b.vel.shape[1]))
-        vel[:, :3] = hv[:, :3]
-        vel[:, 3:6] = np.einsum("nij,ni->nj", axes, hv[:, 3:6])
-        vel[:, 6:6 + hv.shape[1] - 6] = hv[:, 6:]
-        s = {"points": site[:, ids.point_sites], "vel": vel, "rots": rots,
-             "joint_pos": qpos[:, ids.qadr[6:]]}
+        # one gather gives every velocity slot; the hinge rates and the object's local angular
+        # velocity are then turned into world angular velocities in place
+        vel = self.qvel[:, self._vel_gather]
+        vel[:, 3:6] = np.einsum("nij,ni->nj", self.xaxis[:, ids.hinge_jnt], vel[:, 3:6])
+        s = {"points": self.site_xpos[:, ids.point_sites], "vel": vel, "rots": rots,
+             "joint_pos": self.qpos[:, ids.qadr[6:]]}
         if self.task is not None:
-            o = ids.obj_dadr
-            vel[:, -6:-3] = qvel[:, o:o + 3]
-            vel[:, -3:] = np.einsum("nij,nj->ni", rots[:, 1], qvel[:, o + 3:o + 6])
+            vel[:, -3:] = np.einsum("nij,nj->ni", rots[:, 1], vel[:, -3:])
             force = self.sensordata[:, ids.force_adr]
             s["tip_force"] = np.sqrt(np.einsum("nki,nki->nk", force, force))
         return s
@@ -538,33 +546,35 @@ class TrackingCore:
                 + np.einsum("nv,vk->nk", dv, self._map_vel)
                 + np.einsum("nq,qk->nk", ang, self._map_rot))
 
-    def observe(self, s: dict[str, np.ndarray] | None = None) -> np.ndarray:
-        """(n, obs_dim) float32 observation; layout :attr:`obs_blocks`."""
+    def observe(self, s: dict[str, np.ndarray] | None = None, g: np.ndarray | None = None
+                ) -> np.ndarray:
+        """(n, obs_dim) float32 observation; layout :attr:`obs_blocks`. ``s`` / ``g``: the
+        current state and bank rows if already computed (a step's output has both)."""
         s = self.state() if s is None else s
         b, n, sl = self.bank, self.n, self.bank.slices
-        last = b.offset[self.ref] + b.length[self.ref] - 1
-        ahead = np.minimum(self._g()[:, None] + self._lookahead, last[:, None])
-        pts, rots = s["points"], s["rots"]
-        wrist_t = np.swapaxes(rots[:, 0], -1, -2)[:, None]
-        sel = self._obs_points  # wrist, tips[, object]: the points the observation uses
-        ref_pts = b.points[ahead[:, :, None], sel] - pts[:, None, sel]  # (n, k, S, 3)
-        n_tips = sel.size - 1 - (self.task is not None)
+        g = self._g() if g is None else g
+        ahead = np.minimum(g[:, None] + self._lookahead, self._last_row[self.ref][:, None])
+        pts, rots, vel, joint_pos = s["points"], s["rots"], s["vel"], s["joint_pos"]
+        ref_pts = self._obs_ref_points[ahead] - pts[:, None, self._obs_points]  # (n, k, S, 3)
+        # reference rotations in the current wrist / object frame, first two columns (rot6),
+        # for both bodies in one stacked product: (n, k, Q, 3, 2)
+        rel = np.swapaxes(rots, -1, -2)[:, None] @ self._obs_ref_rot2[ahead]
+        rot6 = rots[..., :2].reshape(n, -1, 6)
+        n_tips = self._obs_points.size - 1 - (self.task is not None)
         parts = [
-            s["joint_pos"], s["vel"][:, sl["joint_vel"]], pts[:, 0], _rot6(rots[:, 0]),
-            s["vel"][:, 0:6],
+            joint_pos, vel[:, sl["joint_vel"]], pts[:, 0], rot6[:, 0], vel[:, 0:6],
             ref_pts[:, :, 0].reshape(n, -1),
-            _rot6(wrist_t @ b.rots[ahead, 0]).reshape(n, -1),
+            rel[:, :, 0].reshape(n, -1),
             ref_pts[:, :, 1:1 + n_tips].reshape(n, -1),
-            (b.joint_pos[ahead] - s["joint_pos"][:, None]).reshape(n, -1),
-            (self.frame / np.maximum(b.length[self.ref] - 1, 1))[:, None],
+            (b.joint_pos[ahead] - joint_pos[:, None]).reshape(n, -1),
+            (self.frame / self._phase_den[self.ref])[:, None],
         ]
         if self.task is not None:
-            obj_t = np.swapaxes(rots[:, 1], -1, -2)[:, None]
             parts += [
-                pts[:, -1] - pts[:, 0], _rot6(rots[:, 1]), s["vel"][:, -6:],
+                pts[:, -1] - pts[:, 0], rot6[:, 1], vel[:, -6:],
                 s["tip_force"], self._shape_rows,
                 ref_pts[:, :, -1].reshape(n, -1),
-                _rot6(obj_t @ b.rots[ahead, 1]).reshape(n, -1),
+                rel[:, :, 1].reshape(n, -1),
             ]
         return np.concatenate(parts, axis=1).astype(np.float32)
 

@@ -144,7 +144,7 @@ class TrackingEnv(gym.Env):
         if not np.isfinite(action).all():
             raise ValueError("action contains NaN or inf")
         out = self.core.step(action[None])
-        obs = self.core.observe(out["state"])[0]
+        obs = self.core.observe(out["state"], out["g"])[0]
         return (obs, float(out["reward"][0]), bool(out["terminated"][0]),
                 bool(out["truncated"][0]), _info(self.core, out, 0))
 

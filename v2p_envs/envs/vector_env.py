@@ -58,8 +58,9 @@ class TrackingVectorEnv(VectorEnv):
         self._base_action = np.zeros((self.num_envs, nu))
         self._randomize: bool | None = None
 
-    def _observe(self, state: dict[str, np.ndarray] | None = None) -> np.ndarray:
-        obs = self.core.observe(state)
+    def _observe(self, state: dict[str, np.ndarray] | None = None,
+                 g: np.ndarray | None = None) -> np.ndarray:
+        obs = self.core.observe(state, g)
         if not self.residual:
             return obs
         if self.base is None:
@@ -97,7 +98,7 @@ class TrackingVectorEnv(VectorEnv):
             actions = np.clip(self._base_action + self.scale * actions, -1.0, 1.0)
         out = self.core.step(actions)
         done = out["terminated"] | out["truncated"]
-        obs = self._observe(out["state"])
+        obs = self._observe(out["state"], out["g"])
         mask = np.ones(self.num_envs, bool)
         infos: dict[str, Any] = {}
         for key, value in out["terms"].items():

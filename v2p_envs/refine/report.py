@@ -98,10 +98,11 @@ def _wrist_in_object(demo: HumanDemo, k: np.ndarray) -> np.ndarray:
 
 def relative_error(demo: HumanDemo, gt: HumanDemo) -> np.ndarray:
     """Per-frame hand-object relative wrist error (T,), metres: the wrist in the frame of the
-    object nearest any GT keypoint (as :func:`~v2p_envs.synth.noise.estimate_errors`)."""
-    pg = gt.object_pose
-    dist = np.linalg.norm(gt.keypoints[:, None] - pg[:, :, None, :3], axis=-1).min(-1)
-    k = dist.argmin(axis=1)
+    manipulated object (:func:`~v2p_envs.synth.noise.manipulated_object_index`, as
+    :func:`~v2p_envs.synth.noise.estimate_errors`)."""
+    from ..synth.noise import manipulated_object_index
+
+    k = manipulated_object_index(gt)
     return np.linalg.norm(_wrist_in_object(demo, k) - _wrist_in_object(gt, k), axis=-1)
 
 

@@ -312,6 +312,24 @@ def _inter_frame(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return dt, rotations.quat_multiply(q_inv, pose[1:, :, 3:])
 
 
+def manipulated_object_index(demo: HumanDemo) -> np.ndarray:
+    """(T,) index into ``demo.object_names`` of the object the hand manipulates, per frame: the
+    task's manipulated object when the demo names a known task that has it, else the object
+    whose origin is nearest any keypoint. (The nearest-origin rule alone picks a hammer's rest
+    or a board over a 28 cm hammer held far from its origin.)"""
+    from v2p_envs.tasks import UnknownTaskError, get_task
+
+    try:
+        name = get_task(demo.task).manipulated.name if demo.task else None
+    except UnknownTaskError:
+        name = None
+    if name in demo.object_names:
+        return np.full(demo.n_frames, demo.object_names.index(name), dtype=int)
+    dist = np.linalg.norm(demo.keypoints[:, None] - demo.object_pose[:, :, None, :3],
+                          axis=-1).min(-1)
+    return dist.argmin(axis=1)
+
+
 def estimate_errors(
     raw: HumanDemo, gt: HumanDemo, *, failure_threshold_m: float = FAILURE_THRESHOLD_M
 ) -> dict[str, float]:
@@ -327,7 +345,7 @@ def estimate_errors(
     position error, exceeds ``failure_threshold_m`` (5 cm as the paper's FR; ADD-S of a pure
     translation t is at most |t|, and ADD-S barely sees rotation errors of compact, near-symmetric
     objects); ``hand_object_rel_err_mean_mm``: the wrist expressed in the manipulated object's
-    frame (per frame the object nearest any GT keypoint), estimate vs GT. Object figures are NaN
+    frame (:func:`manipulated_object_index`), estimate vs GT. Object figures are NaN
     for a demo without objects.
     """
     if raw.n_frames != gt.n_frames or raw.object_names != gt.object_names:
@@ -365,8 +383,7 @@ def estimate_errors(
         out["object_rre_rad"] = float(rotations.geodesic_angle(dq_g, dq_r).mean())
     else:
         out["object_rte_mm"] = out["object_rre_rad"] = 0.0
-    dist = np.linalg.norm(gt.keypoints[:, None] - pg[:, :, None, :3], axis=-1).min(-1)
-    idx = dist.argmin(axis=1)[:, None]  # (T, 1) manipulated object per frame
+    idx = manipulated_object_index(gt)[:, None]  # (T, 1)
     frames = np.arange(gt.n_frames)[:, None]
 
     def wrist_in_object(demo: HumanDemo) -> np.ndarray:
