@@ -56,3 +56,17 @@ def test_full_chain_for_one_task_and_hand(root):
     assert "refine_geometric" in stages
     q = robot.quality["physical"]
     assert 0.0 <= q["stable_fraction_before"] <= 1.0 and q["time_s"] > 0
+
+
+def test_c1_variant_is_rebuilt_when_the_refined_demo_changes(root):
+    from v2p_envs.demo import HumanDemo
+
+    plan = [("place_orange", "inspire", "no_c2")]  # raw -> C1 (the shipped file) -> retarget
+    (path,) = build_references(plan, root, progress=False)
+    assert build_references(plan, root, progress=False) == []
+    refined_path = root / "place_orange" / "human_refined.npz"
+    refined = HumanDemo.load(refined_path)
+    refined.replace(wrist_pos=refined.wrist_pos + 0.001).save(refined_path)  # a changed C1
+    assert build_references(plan, root, progress=False) == [path]
+    moved = RobotDemo.load(path)
+    assert moved.quality["source_refined"] == HumanDemo.load(refined_path).content_hash()

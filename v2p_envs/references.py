@@ -133,7 +133,10 @@ def default_plan(tasks: list[str], hands: list[str]) -> list[tuple[str, str, str
     return plan
 
 
-def _up_to_date(path: Path, source_hash: str, variant: str) -> bool:
+def _up_to_date(path: Path, source_hash: str, variant: str,
+                refined_hash: str | None = None) -> bool:
+    """The file at ``path`` is ``variant`` made from the human demo ``source_hash`` (and, for
+    the C1 variants, from the refined demo ``refined_hash``: a changed C1 rebuilds them)."""
     if not path.is_file():
         return False
     try:
@@ -142,6 +145,8 @@ def _up_to_date(path: Path, source_hash: str, variant: str) -> bool:
         return False  # unreadable or invalid: rebuild it
     variants = [h.get("variant") for h in existing.history if h.get("stage") == "reference"]
     root_hash = existing.quality.get("source_demo_root", existing.source_demo)
+    if refined_hash is not None and existing.quality.get("source_refined") != refined_hash:
+        return False
     return root_hash == source_hash and variants[-1:] == [variant]
 
 
@@ -161,15 +166,20 @@ def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
         source = root / task / ("human_gt.npz" if gt else "human_raw.npz")
         human = HumanDemo.load(source)
         path = reference_path(task, hand, variant, root)
-        if not force and _up_to_date(path, human.content_hash(), variant):
+        uses_c1 = not gt and _USES[variant][0]
+        if uses_c1 and task not in refined:  # the shipped file when current, else C1 now
+            refined[task] = _refined_for(human, root / task / "human_refined.npz")
+        refined_hash = refined[task].content_hash() if uses_c1 else None
+        if not force and _up_to_date(path, human.content_hash(), variant, refined_hash):
             continue
         if gt:
             robot = gt_reference(human, hand, c2=variant == "gt")
         else:
-            if _USES[variant][0] and task not in refined:
-                refined[task] = _refined_for(human, root / task / "human_refined.npz")
             robot = estimate_reference(human, hand, variant, refined.get(task))
-        robot = robot.replace(quality={**robot.quality, "source_demo_root": human.content_hash()})
+        quality = {**robot.quality, "source_demo_root": human.content_hash()}
+        if refined_hash is not None:
+            quality["source_refined"] = refined_hash
+        robot = robot.replace(quality=quality)
         written.append(robot.save(path))
     return written
 

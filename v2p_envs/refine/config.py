@@ -58,7 +58,14 @@ class GeometricConfig:
       (:func:`v2p_envs.refine.stages.resolve_stage`): the paper's Phi is free down to 3 mm and
       prices deeper penetration in metres^2 against a regulariser in radians^2, which leaves
       curled fingers 5-10 mm inside the object; the depth (1.5 mm) keeps a margin below the
-      3 mm target for the collision points' 6 mm spacing.
+      3 mm target for the collision points' 6 mm spacing. ``resolve_escalations``: frames
+      still deeper than the trigger after the pass get it again with a 10x weight (at most
+      that many times; PourCup's frame 40 needed 1e3 to lift a curled little finger out).
+    * ``gap_close``, ``gap_depth_m``: the separation twin of the hard term, ``resolve_weight *
+      w * relu(d - gap_depth_m)^2`` on the contact pads of the local stage: the paper's
+      separation penalty (10 (d - 1 mm)^2 in metres^2) is outweighed by the radian-scale
+      regulariser for a pad 8 mm off, which left Hammer's index and middle pads 7-9 mm from
+      the handle in every contact frame.
     * ``consistent_skip``: an estimate that is already consistent with the object (contact
       found, nothing deeper than ``d_pen``, contact pads on average within ``d_pen``) is
       returned unchanged, so a zero-noise input is a fixed point.
@@ -95,6 +102,9 @@ class GeometricConfig:
     resolve_trigger_m: float = 0.0025
     resolve_depth_m: float = 0.0015
     resolve_weight: float = 1e2
+    resolve_escalations: int = 2  # re-runs of the pass, weight x10 each, on frames still deep
+    gap_close: bool = True
+    gap_depth_m: float = 0.0015
     consistent_skip: bool = True
     w_proj: float = 30.0
     w_ray: float = 100.0

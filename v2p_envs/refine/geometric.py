@@ -357,10 +357,19 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
         before = clearance_min(model, state)
         bad = np.flatnonzero(before < -cfg.resolve_trigger_m)
         info["resolve"] = {"frames": bad.tolist(), "min_clearance_before_m": float(before.min())}
-        if bad.size:
-            delta_r, info["resolve"]["solve"] = resolve_stage(model, state, bad, contact[bad],
-                                                              cfg)
+        solves, rcfg = [], cfg
+        for _ in range(1 + cfg.resolve_escalations):
+            if not bad.size:
+                break
+            delta_r, solve = resolve_stage(model, state, bad, contact[bad], rcfg)
             _set_rows(state, bad, apply_local(_rows(state, bad), delta_r))
+            solves.append({**solve, "weight": rcfg.resolve_weight, "frames_idx": bad.tolist()})
+            # still too deep (a fingertip curled far in prices ~1e-3 against the contact
+            # terms): the same pass again on those frames with a 10x stiffer penalty
+            bad = bad[clearance_min(model, state)[bad] < -cfg.resolve_trigger_m]
+            rcfg = dataclasses.replace(rcfg, resolve_weight=10.0 * rcfg.resolve_weight)
+        if solves:
+            info["resolve"]["solve"] = solves
         info["resolve"]["min_clearance_after_m"] = float(clearance_min(model, state).min())
         timings["resolve_s"] = time.perf_counter() - t0
     if not frames.any():

@@ -136,6 +136,15 @@ def _hard(d: Any, w: Any, cfg: GeometricConfig) -> Any:
     return cfg.resolve_weight * (w * (-d - cfg.resolve_depth_m).clamp(min=0.0) ** 2).sum()
 
 
+def _gap(pad_d: Any, contact: Any, w: Any, cfg: GeometricConfig) -> Any:
+    """``resolve_weight * sum_contact w relu(d - gap_depth_m)^2`` on the contact pads (0 without
+    ``cfg.gap_close``): the separation-side twin of :func:`_hard`."""
+    if not cfg.gap_close:
+        return pad_d.new_zeros(())
+    return cfg.resolve_weight * (contact * w * (pad_d - cfg.gap_depth_m).clamp(min=0.0) ** 2
+                                 ).sum()
+
+
 def _exact_losses(model: HandObjectModel, frames: Any, pads: Any, points: Any, contact: Any,
                   point_w: Any, finger_w: Any, w: LossWeights) -> np.ndarray:
     """Per-frame contact loss (F,) with every collision point (F, S, 3) and every primitive."""
@@ -276,21 +285,24 @@ class _Problem:
 
     def hard(self, active: _Active, dists: tuple[Any, Any]) -> Any:
         """The hard penetration term (ours, ``resolve_weight``, ``resolve_depth_m``; see
-        :func:`resolve_stage`) on the pads and the active points."""
+        :func:`resolve_stage`) on the pads and the active points, and its separation twin on
+        the contact pads (``gap_close``, ``gap_depth_m``)."""
         pad_d, clear = dists
-        out = _hard(pad_d, self.finger_w, self.cfg)
+        out = _hard(pad_d, self.finger_w, self.cfg) + _gap(pad_d, self.contact, self.finger_w,
+                                                             self.cfg)
         if active.n:
             out = out + _hard(clear, self.point_w[active.si], self.cfg)
         return out
 
     def hard_exact(self, pads: Any, pts: Any) -> float:
         torch = _torch()
-        if not self.cfg.resolve:
+        if not (self.cfg.resolve or self.cfg.gap_close):
             return 0.0
         with torch.no_grad():
             pad_d = self.model.signed_distance(pads, self.frames)
             clear = self.model.signed_distance(pts, self.frames) - self.model.radii
             return float(_hard(pad_d, self.finger_w, self.cfg)
+                         + _gap(pad_d, self.contact, self.finger_w, self.cfg)
                          + _hard(clear, self.point_w, self.cfg))
 
     def active(self, x: Any, d: Any) -> _Active:
