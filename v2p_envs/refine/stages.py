@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, minimize
 
 from v2p_envs import rotations
 from v2p_envs.demo import HumanDemo
@@ -165,7 +165,8 @@ def _minimize(fun: Any, z0: np.ndarray, maxiter: int, tol: float) -> Any:
         (grad,) = torch.autograd.grad(loss, zt)
         return float(loss.detach()), grad.numpy()
 
-    return minimize(f, z0, jac=True, method="L-BFGS-B", bounds=[(-1.0, 1.0)] * len(z0),
+    box = Bounds(-np.ones(len(z0)), np.ones(len(z0)))  # arrays: a list of 9k tuples costs 10 ms
+    return minimize(f, z0, jac=True, method="L-BFGS-B", bounds=box,
                     options={"maxiter": maxiter, "ftol": tol, "gtol": tol})
 
 
