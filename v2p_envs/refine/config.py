@@ -66,6 +66,10 @@ class GeometricConfig:
       separation penalty (10 (d - 1 mm)^2 in metres^2) is outweighed by the radian-scale
       regulariser for a pad 8 mm off, which left Hammer's index and middle pads 7-9 mm from
       the handle in every contact frame.
+    * ``object_track``: the object tracks are consolidated first
+      (:mod:`v2p_envs.refine.object_track`: tracker jumps re-filled, jitter smoothed, rests held
+      still and lifted out of the table), also in the ``stages=()`` ablation, since it stands for
+      the paper's tracker fusion (perception), not for C1.
     * ``consistent_skip``: an estimate that is already consistent with the object (contact
       found, nothing deeper than ``d_pen``, contact pads on average within ``d_pen``) is
       returned unchanged, so a zero-noise input is a fixed point.
@@ -106,6 +110,7 @@ class GeometricConfig:
     gap_close: bool = True
     gap_depth_m: float = 0.0015
     consistent_skip: bool = True
+    object_track: bool = True
     w_proj: float = 30.0
     w_ray: float = 100.0
     global_stride: int = 5

@@ -80,6 +80,7 @@ from v2p_envs.human import FINGERS
 from v2p_envs.refine.config import GeometricConfig
 from v2p_envs.refine.contact import ContactRule, contact_flags, frame_runs, nearest_contact
 from v2p_envs.refine.model import HandObjectModel
+from v2p_envs.refine.object_track import consolidate_objects
 from v2p_envs.refine.smooth import filtered_increments, smooth_relative
 from v2p_envs.refine.stages import (
     HandState,
@@ -216,27 +217,20 @@ def refine_geometric(raw: HumanDemo, config: GeometricConfig | None = None,
 
 def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -> GeometricResult:
     start = time.perf_counter()
-    model = HandObjectModel(raw, cfg.spacing_m)
-    state0 = HandState.of(raw)
     info: dict[str, Any] = {"config": cfg.as_dict(), "raw_content_hash": raw.content_hash(),
-                            "scale_pivot": model.pivot, "object": raw.object_names[
-                                model.object_index], "stages": list(cfg.stages)}
+                            "stages": list(cfg.stages)}
     if raw_file_sha256:
         info["raw_file_sha256"] = raw_file_sha256
-    if not cfg.stages:  # the ablation "w/o C1"
-        contact = np.zeros((raw.n_frames, 5), dtype=bool)
-        info["skipped"] = "C1 disabled (stages=())"
-        demo = raw.replace(source="refined").with_history(STAGE_NAME, **info)
-        return GeometricResult(demo, contact, contact.any(1), info)
-
     timings: dict[str, float] = {}
-    if cfg.consistent_skip:
+    if cfg.stages and cfg.consistent_skip:
         t0 = time.perf_counter()
-        verdict = _consistency(model, state0, cfg)
+        model = HandObjectModel(raw, cfg.spacing_m)
+        verdict = _consistency(model, HandState.of(raw), cfg)
         info["input_consistency"] = verdict
         timings["consistency_s"] = time.perf_counter() - t0
         if verdict["consistent"]:
             flags = np.asarray(verdict.pop("_flags"))
+            info.update(scale_pivot=model.pivot, object=raw.object_names[model.object_index])
             info["skipped"] = ("the estimate is already consistent with the object (see "
                                "input_consistency): C1 leaves it unchanged")
             timings["total_s"] = time.perf_counter() - start
@@ -244,6 +238,19 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
             demo = raw.replace(source="refined", contact=flags).with_history(STAGE_NAME, **info)
             return GeometricResult(demo, flags, flags.any(1), info)
         verdict.pop("_flags")
+    if cfg.object_track:  # the tracker's jumps, jitter and sunk rests, before any alignment
+        t0 = time.perf_counter()
+        raw, info["object_track"] = consolidate_objects(raw)
+        timings["object_track_s"] = time.perf_counter() - t0
+    model = HandObjectModel(raw, cfg.spacing_m)
+    state0 = HandState.of(raw)
+    info.update(scale_pivot=model.pivot, object=raw.object_names[model.object_index])
+    if not cfg.stages:  # the ablation "w/o C1" (the object track is perception's, kept)
+        contact = np.zeros((raw.n_frames, 5), dtype=bool)
+        info["skipped"] = "C1 disabled (stages=())"
+        demo = raw.replace(source="refined").with_history(STAGE_NAME, **info)
+        return GeometricResult(demo, contact, contact.any(1), info)
+
     t0 = time.perf_counter()
     x = np.r_[1.0, np.zeros(51)]
     candidates = [1.0]
