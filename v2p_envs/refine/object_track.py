@@ -15,7 +15,8 @@ estimate, per object:
 2. *Jitter*: a Gaussian of ``sigma_frames`` over the track.
 3. *Rest*: the manipulated object is at rest before it first moves and after it last moves
    (leaves its resting pose by more than ``move_m`` / ``move_rad``, beyond the tracker's drift;
-   the rest ends at the last frame within ``still_m`` / ``still_rad`` of it); each rest takes one
+   the rest ends at the foot of the displacement's monotone rise to that point, within
+   ``still_m`` / ``still_rad`` of the rest); each rest takes one
    robust pose (median position, mean rotation), and the motion between the rests is corrected
    by the change at its two ends, blended linearly, so the track stays continuous. An object the
    hand does not manipulate takes one pose for the whole demo.
@@ -53,6 +54,7 @@ class ObjectTrackConfig:
     still_m: float = 0.015
     still_rad: float = 0.12
     rest_frames: int = 8  # frames at each end that define the resting pose
+    rise_tol_m: float = 0.0005  # a smoothed track's frame-to-frame wobble on the rise
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -122,7 +124,12 @@ def _rest_end(pos: np.ndarray, quat: np.ndarray, cfg: ObjectTrackConfig) -> int:
     moved = np.flatnonzero((d > cfg.move_m) | (a > cfg.move_rad))
     if len(moved) == 0:
         return len(pos) - 1
-    still = np.flatnonzero((d[: moved[0]] <= cfg.still_m) & (a[: moved[0]] <= cfg.still_rad))
+    # walk back from the first moving frame down the monotone rise of the displacement (its
+    # foot is the take-off; the tracker's drift only makes the rest wander slowly)
+    t = int(moved[0])
+    while t > 0 and d[t - 1] <= d[t] + cfg.rise_tol_m:
+        t -= 1
+    still = np.flatnonzero((d[: t + 1] <= cfg.still_m) & (a[: t + 1] <= cfg.still_rad))
     return int(still[-1]) if len(still) else 0
 
 

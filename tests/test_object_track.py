@@ -1,0 +1,59 @@
+"""Object-track consolidation: jumps re-filled, rests held still and lifted, motion continuous."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from v2p_envs.demo import HumanDemo
+from v2p_envs.paths import data_dir
+from v2p_envs.refine.object_track import ObjectTrackConfig, consolidate_objects
+
+
+@pytest.fixture(scope="module")
+def gt() -> HumanDemo:
+    return HumanDemo.load(data_dir("trajectories") / "place_orange" / "human_gt.npz")
+
+
+def _with_track(demo: HumanDemo, pos: np.ndarray) -> HumanDemo:
+    pose = np.array(demo.object_pose)
+    pose[:, 0, :3] = pos
+    return demo.replace(object_pose=pose)
+
+
+def test_jittery_jumping_rest_becomes_one_pose_and_a_sunk_object_is_lifted(gt):
+    rng = np.random.default_rng(0)
+    n = gt.n_frames
+    pos = np.tile(gt.object_pose[0, 0, :3], (n, 1)) + rng.normal(0, 0.0037, (n, 3))
+    pos[:, 2] -= 0.01  # a shared depth error sinks the orange 1 cm into the table
+    pos[40:48] += [0.08, 0.0, 0.0]  # an 8-frame tracker jump
+    out, info = consolidate_objects(_with_track(gt, pos))
+    track = out.object_pose[:, 0, :3]
+    assert info["objects"]["orange"]["rests"] == [[0, n - 1]]  # it never moved
+    assert np.ptp(track, axis=0).max() == 0.0  # one pose for the whole demo
+    assert info["objects"]["orange"]["outlier_frames"] >= 8
+    radius = 0.036
+    assert track[0, 2] == pytest.approx(radius, abs=1e-3)  # resting on the table top
+    assert np.linalg.norm(track[0, :2] - gt.object_pose[0, 0, :2]) < 0.004
+
+
+def test_motion_between_rests_is_kept_and_continuous(gt):
+    rng = np.random.default_rng(1)
+    noisy = gt.object_pose[:, 0, :3] + rng.normal(0, 0.0037, (gt.n_frames, 3))
+    out, info = consolidate_objects(_with_track(gt, noisy))
+    track = out.object_pose[:, 0, :3]
+    first, last = info["objects"]["orange"]["rests"][0][1], info["objects"]["orange"]["rests"][1][0]
+    assert first < last
+    step = np.linalg.norm(np.diff(track, axis=0), axis=1)
+    gt_step = np.linalg.norm(np.diff(gt.object_pose[:, 0, :3], axis=0), axis=1)
+    assert step.max() < gt_step.max() + 0.006  # no jump at the rests' ends
+    err = np.linalg.norm(track - gt.object_pose[:, 0, :3], axis=1)
+    assert err.max() < 0.02 and err.mean() < 0.006  # the lift and placement are kept
+    assert np.abs(np.linalg.norm(out.object_pose[:, 0, 3:], axis=1) - 1.0).max() < 1e-9
+
+
+def test_consolidation_is_deterministic_and_recorded(gt):
+    a, _ = consolidate_objects(gt, ObjectTrackConfig())
+    b, _ = consolidate_objects(gt, ObjectTrackConfig())
+    np.testing.assert_array_equal(a.object_pose, b.object_pose)
+    assert a.history[-1]["stage"] == "object_track"
