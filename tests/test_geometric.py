@@ -170,7 +170,7 @@ def test_bounds_and_propagation() -> None:
     gt = _clip(gt, first - 30, first + 30)  # 30 approach frames, 30 hold frames
     rng = np.random.default_rng(1)
     noisy = gt.replace(wrist_pos=gt.wrist_pos + rng.normal(0, 0.004, (60, 3)), contact=None)
-    cfg = dataclasses.replace(FAST, resolve=False)
+    cfg = dataclasses.replace(FAST, resolve=False, object_track=False)  # the stages alone
     res = refine_geometric(noisy, cfg)
     info = res.info
     assert not info["input_consistency"]["consistent"]

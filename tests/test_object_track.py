@@ -57,3 +57,16 @@ def test_consolidation_is_deterministic_and_recorded(gt):
     b, _ = consolidate_objects(gt, ObjectTrackConfig())
     np.testing.assert_array_equal(a.object_pose, b.object_pose)
     assert a.history[-1]["stage"] == "object_track"
+
+
+def test_c1_and_its_ablation_run_on_the_consolidated_track():
+    from v2p_envs.refine import refine_geometric
+    from v2p_envs.refine.config import GeometricConfig
+
+    raw = HumanDemo.load(data_dir("trajectories") / "hammer" / "human_raw.npz")
+    expected, _ = consolidate_objects(raw)
+    ablation = refine_geometric(raw, GeometricConfig(stages=())).demo  # "w/o C1" keeps it
+    np.testing.assert_array_equal(ablation.object_pose, expected.object_pose)
+    np.testing.assert_array_equal(ablation.wrist_pos, raw.wrist_pos)
+    shipped = HumanDemo.load(data_dir("trajectories") / "hammer" / "human_refined.npz")
+    np.testing.assert_array_equal(shipped.object_pose, expected.object_pose)
