@@ -3,12 +3,14 @@
 A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
 
 * ``<hand>.npz`` (variant ``full``): the paper's chain on the monocular estimate: human_raw ->
-  C1 (geometric refinement) -> retarget -> C2 (squeeze phase + stability repair);
+  C1 (object-track consolidation, then the geometric refinement) -> retarget -> C2 (squeeze
+  phase + stability repair);
 * ``<hand>_gt.npz`` (``gt``, what the environments load by default): the ground-truth human demo
   retargeted, with the squeeze phase and C2 (table clearance + stability repair);
   ``<hand>_gt_no_c2.npz`` (``gt_no_c2``): the same without C2 (its ablation);
 * ablations (the paper's, on XHand): ``<hand>_no_c1.npz`` (raw -> retarget -> C2),
-  ``<hand>_no_c2.npz`` (raw -> C1 -> retarget), ``<hand>_raw.npz`` (raw -> retarget).
+  ``<hand>_no_c2.npz`` (raw -> C1 -> retarget), ``<hand>_raw.npz`` (raw -> retarget); the
+  object tracks are consolidated in all of them (it stands for the tracker fusion, perception).
 
 ``qpos`` is the kinematic retarget (fingertips on the object's surface); with the squeeze phase,
 ``target_qpos`` is the retarget of the same demo with the contact fingertips pressed

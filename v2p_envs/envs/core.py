@@ -140,6 +140,8 @@ class TrackingCore:
         self.model = spec.compile()
         self._set_friction(self.model, list(info.object_bodies))
         self._disarm_arm_stub(self.model)
+        if task is not None:
+            self._place_fixed_objects(references)
         self.ids = self._find_ids(references[0])
         ctrl = [self._reference_ctrl(r) for r in references]
         if self.cfg.control_decimation > 1:
@@ -227,6 +229,28 @@ class TrackingCore:
                             objtype=mujoco.mjtObj.mjOBJ_BODY, objname=body,
                             reftype=mujoco.mjtObj.mjOBJ_BODY, refname=self.task.manipulated.name,
                             intprm=[field_bit, 3, 1])  # reduce 3 = net force
+
+    def _place_fixed_objects(self, references: list[RobotDemo]) -> None:
+        """The task's fixed objects (targets and supports, no joint) where the reference has
+        them (at its first frame): a reference made from an estimate has its own layout, moved
+        along the camera rays by the depth error, and a scene at the task's layout would not
+        support its objects. GT references carry the task layout itself (no change)."""
+        ref = references[0]
+        for item in self.task.objects:
+            if item.free or item.name not in ref.object_names:
+                continue
+            k = ref.object_names.index(item.name)
+            poses = {tuple(np.round(r.object_pose[0, k], 9)) for r in references
+                     if item.name in r.object_names}
+            if len(poses) > 1:
+                raise ValueError(f"references disagree on where the fixed object {item.name!r} "
+                                 "is; one environment has one layout")
+            pose = np.asarray(ref.object_pose[0, k], float)
+            body = self.model.body(item.name).id
+            if not np.allclose(self.model.body_pos[body], pose[:3], atol=1e-9, rtol=0):
+                self.model.body_pos[body] = pose[:3]
+            if not np.allclose(np.abs(self.model.body_quat[body] @ pose[3:]), 1.0, atol=1e-12):
+                self.model.body_quat[body] = pose[3:]
 
     def _set_friction(self, model: mujoco.MjModel, objects: list[str]) -> None:
         # MuJoCo takes the larger friction of two touching geoms: hand-object contacts get

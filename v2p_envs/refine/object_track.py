@@ -20,8 +20,12 @@ estimate, per object:
    robust pose (median position, mean rotation), and the motion between the rests is corrected
    by the change at its two ends, blended linearly, so the track stays continuous. An object the
    hand does not manipulate takes one pose for the whole demo.
-4. *Support*: a resting pose whose lowest point lies below the table top is lifted onto it
-   (before the blend, so the motion is lifted with it).
+4. *Support*: a rest with no other object under it (no vertex over another object's xy
+   bounds) is put on the table, from above or below (the shared depth error moves objects
+   along the camera rays: an orange floated 3 cm up, a carton 7 cm), moved along its camera
+   ray, as the depth error moved it (C1 then finds the hand's own depth error along the rays);
+   one resting on another object moves with it (the same error), never into the table.
+   Supports first; before the blend, so the motion moves with its rests.
 
 A pure function of the estimate; the history records the outlier frames and the rests.
 """
@@ -151,6 +155,35 @@ def _blend_motion(track: np.ndarray, rests: list[tuple[int, int]], rest_poses: l
     return out
 
 
+def _footprint(vertices: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    xy = _rot(pose[3:]).apply(vertices)[:, :2] + pose[:2]
+    return xy.min(axis=0), xy.max(axis=0)
+
+
+def _under(vertices: np.ndarray, pose: np.ndarray, others: list[tuple[int, np.ndarray, np.ndarray]],
+           margin: float = 0.005) -> int | None:
+    """The first other object (index) with a vertex of this one over its xy bounds (shrunk by
+    ``margin``): what the object may rest on; None over the bare table."""
+    xy = _rot(pose[3:]).apply(vertices)[:, :2] + pose[:2]
+    for j, verts, other in others:
+        olo, ohi = _footprint(verts, other)
+        if ((xy > olo + margin) & (xy < ohi - margin)).all(axis=1).any():
+            return j
+    return None
+
+
+def _along_ray(point: np.ndarray, centre: np.ndarray | None, dz: float,
+               max_move_m: float = 0.3) -> np.ndarray:
+    """The displacement along the camera ray through ``point`` that changes its height by
+    ``dz`` (vertical without a camera, or when the ray is too flat for it)."""
+    if centre is not None:
+        ray = point - centre
+        ray = ray / max(np.linalg.norm(ray), 1e-9)
+        if abs(ray[2]) > 1e-3 and abs(dz / ray[2]) <= max_move_m:
+            return ray * (dz / ray[2])
+    return np.array([0.0, 0.0, dz])
+
+
 def _lowest_z(vertices: np.ndarray, pose: np.ndarray) -> float:
     return float((_rot(pose[3:]).apply(vertices)[:, 2] + pose[2]).min())
 
@@ -174,7 +207,15 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
         objects = {o.name: o.object_name for o in spec.objects}
     info: dict[str, Any] = {"config": cfg.as_dict(), "manipulated": demo.object_names[
         manipulated], "objects": {}}
-    for k, name in enumerate(demo.object_names):
+    meshes = {name: np.asarray(get_object(objects[name]).mesh().vertices)
+              for name in demo.object_names if name in objects}
+    order = [manipulated] + [k for k in range(demo.n_objects) if k != manipulated]
+    dz_of: dict[int, np.ndarray] = {}  # each object's first rest's displacement
+    est_rest: dict[int, np.ndarray] = {}  # and that rest's estimated pose
+    ext = demo.camera_extrinsics
+    centres = None if ext is None else np.asarray(ext)[:, :3, 3]  # world-from-camera
+    for k in reversed(order):  # the others first: the manipulated object's rests need them
+        name = demo.object_names[k]
         pos, quat = poses[:, k, :3], poses[:, k, 3:]
         bad = _outliers(pos, quat, cfg)
         pos, quat = _refill(pos, quat, bad)
@@ -187,13 +228,31 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
             rests = [(0, n - 1)]
         track = np.concatenate([pos, quat], axis=1)
         lifted, rest_poses = [], []
-        vertices = (np.asarray(get_object(objects[name]).mesh().vertices)
-                    if name in objects else None)
+        vertices = meshes.get(name)
+        # the others at their estimated rests: the estimate's layout is self-consistent (one
+        # depth error), so what lies under what is decided before anything is moved
+        others = [(j, meshes[n], est_rest[j]) for j, n in enumerate(demo.object_names)
+                  if j != k and n in meshes and j in dz_of]
         for a, b in rests:
             rest = _mean_pose(pos[a:b + 1], quat[a:b + 1])
-            if vertices is not None and (z := _lowest_z(vertices, rest)) < 0.0:
-                rest[2] -= z  # sunk into the table by the depth error: onto its top
-                lifted.append(-z)
+            if vertices is not None:
+                z = _lowest_z(vertices, rest)
+                under = _under(vertices, rest, others)
+                # with nothing under it, onto the table; on another object, moved with that
+                # object (the same depth error); never into the table. Along the camera ray:
+                # the depth error moves objects along the rays (and C1 then finds the hand's
+                # own depth error along the rays too)
+                centre = None if centres is None else np.median(centres[a:b + 1], axis=0)
+                move = (_along_ray(rest[:3], centre, -z) if under is None
+                        else dz_of[under].copy())
+                if _lowest_z(vertices, rest) + move[2] < 0.0:
+                    move = move + _along_ray(rest[:3] + move, centre,
+                                             -(_lowest_z(vertices, rest) + move[2]))
+                if np.any(move != 0.0):
+                    rest[:3] += move
+                    lifted.append(float(move[2]))
+                dz_of.setdefault(k, move)
+                est_rest.setdefault(k, rest - np.r_[move, np.zeros(4)])
             rest_poses.append(rest)
         if len(rests) == 2:
             track = _blend_motion(track, rests, rest_poses)
@@ -202,6 +261,6 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
         poses[:, k] = track
         info["objects"][name] = {"outlier_frames": int(bad.sum()),
                                  "rests": [[int(a), int(b)] for a, b in rests],
-                                 "lifted_m": [float(v) for v in lifted]}
+                                 "moved_up_m": [float(v) for v in lifted]}
     out = demo.replace(object_pose=poses).with_history(STAGE_NAME, **info)
     return out, info
