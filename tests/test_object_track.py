@@ -21,6 +21,12 @@ def _with_track(demo: HumanDemo, pos: np.ndarray) -> HumanDemo:
     return demo.replace(object_pose=pose)
 
 
+def _refilled_rest(pos: np.ndarray) -> np.ndarray:
+    keep = np.ones(len(pos), bool)
+    keep[40:48] = False  # the jump
+    return pos[keep]
+
+
 def test_jittery_jumping_rest_becomes_one_pose_and_a_sunk_object_is_lifted(gt):
     rng = np.random.default_rng(0)
     n = gt.n_frames
@@ -34,7 +40,12 @@ def test_jittery_jumping_rest_becomes_one_pose_and_a_sunk_object_is_lifted(gt):
     assert info["objects"]["orange"]["outlier_frames"] >= 8
     radius = 0.036
     assert track[0, 2] == pytest.approx(radius, abs=1e-3)  # resting on the table top
-    assert np.linalg.norm(track[0, :2] - gt.object_pose[0, 0, :2]) < 0.004
+    # moved along the camera ray through the (robust) estimate, as a depth error moves it
+    estimate = np.median(_refilled_rest(pos), axis=0)
+    centre = np.median(np.asarray(gt.camera_extrinsics)[:, :3, 3], axis=0)
+    ray, move = estimate - centre, track[0] - estimate
+    cos = ray @ move / (np.linalg.norm(ray) * np.linalg.norm(move))
+    assert abs(cos) > 0.999 and 0.005 < np.linalg.norm(move) < 0.05
 
 
 def test_motion_between_rests_is_kept_and_continuous(gt):
