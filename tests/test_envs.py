@@ -383,3 +383,22 @@ def test_evaluation_with_randomisation_differs_between_episodes():
     noisy = evaluate_env("V2P/PlaceOrange-ArtiMano-v0", episodes=2, randomize=True)
     assert noisy.e_t_m != plain.e_t_m
     assert plain.reference_frames == load_reference("place_orange", "arti_mano").n_frames - 1
+
+
+def test_fixed_objects_are_placed_where_the_reference_has_them():
+    """A reference from an estimate has its own layout: the glass (fixed) goes where it says."""
+    import gymnasium as gym
+
+    from v2p_envs.references import load_reference
+
+    ref = load_reference("pour_mug", "xhand", "gt")
+    k = ref.object_names.index("glass")
+    pose = np.array(ref.object_pose)
+    pose[:, k, :3] += [0.03, -0.02, 0.0]
+    moved = ref.replace(object_pose=pose)
+    env = gym.make("V2P/PourMug-XHand-v0", reference=moved)
+    model = env.unwrapped.core.model
+    np.testing.assert_allclose(model.body_pos[model.body("glass").id], pose[0, k, :3])
+    default = gym.make("V2P/PourMug-XHand-v0").unwrapped.core.model  # the task layout
+    glass = default.body_pos[default.body("glass").id]
+    np.testing.assert_allclose(glass, ref.object_pose[0, k, :3], atol=1e-9)
