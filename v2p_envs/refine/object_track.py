@@ -58,6 +58,12 @@ class ObjectTrackConfig:
     still_m: float = 0.015
     still_rad: float = 0.12
     rest_frames: int = 8  # frames at each end that define the resting pose
+    # a rest lasts at least this long: the task demos rest >= 24 frames at each end, while a hand
+    # holding an object still in the air (a clip cut there) must not make it a rest on the table
+    min_rest_frames: int = 16
+    # the farthest a resting object's estimate floats above the table (the depth error along the
+    # rays: 7.4 cm measured for a carton); higher and still, the hand is holding it
+    max_float_m: float = 0.09
     rise_tol_m: float = 0.0005  # a smoothed track's frame-to-frame wobble on the rise
 
     def as_dict(self) -> dict[str, Any]:
@@ -120,11 +126,15 @@ def _smooth(pos: np.ndarray, quat: np.ndarray, sigma: float) -> tuple[np.ndarray
 
 
 def _rest_end(pos: np.ndarray, quat: np.ndarray, cfg: ObjectTrackConfig) -> int:
-    """Last frame of the rest at the start of the track (the whole track if it never moves)."""
+    """Last frame of the rest at the start of the track (the whole track if it never moves;
+    -1 if the track starts moving)."""
     k = min(cfg.rest_frames, len(pos))
     rest = _mean_pose(pos[:k], quat[:k])
     d = np.linalg.norm(pos - rest[:3], axis=1)
     a = (_rot(quat) * _rot(rest[3:]).inv()).magnitude()
+    m = min(cfg.min_rest_frames, len(pos))
+    if d[:m].max() > cfg.still_m or a[:m].max() > cfg.still_rad:
+        return -1  # moving at this end, or held still too briefly (a clip cut mid-task)
     moved = np.flatnonzero((d > cfg.move_m) | (a > cfg.move_rad))
     if len(moved) == 0:
         return len(pos) - 1
@@ -135,6 +145,21 @@ def _rest_end(pos: np.ndarray, quat: np.ndarray, cfg: ObjectTrackConfig) -> int:
         t -= 1
     still = np.flatnonzero((d[: t + 1] <= cfg.still_m) & (a[: t + 1] <= cfg.still_rad))
     return int(still[-1]) if len(still) else 0
+
+
+def _shift_motion(track: np.ndarray, rest_span: tuple[int, int], rest: np.ndarray,
+                  at_start: bool) -> np.ndarray:
+    """The motion on the other side of a single rest, moved by that rest's change of its
+    boundary pose (position and rotation), so the track stays continuous."""
+    a, b = rest_span
+    edge = b if at_start else a
+    out = track.copy()
+    dp = rest[:3] - track[edge, :3]
+    dr = _rot(rest[3:]) * _rot(track[edge, 3:]).inv()
+    span = slice(b + 1, None) if at_start else slice(0, a)
+    out[span, :3] += dp
+    out[span, 3:] = _wxyz(dr * _rot(track[span, 3:]))
+    return out
 
 
 def _blend_motion(track: np.ndarray, rests: list[tuple[int, int]], rest_poses: list[np.ndarray]
@@ -223,7 +248,10 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
         if k == manipulated:
             first = _rest_end(pos, quat, cfg)
             last = n - 1 - _rest_end(pos[::-1], quat[::-1], cfg)
-            rests = [(0, first)] + ([(last, n - 1)] if last > first else [])
+            rests = ([(0, first)] if first >= 0 else []) + (
+                [(last, n - 1)] if last < n and last > max(first, 0) else [])
+            if first == n - 1:
+                rests = [(0, n - 1)]
         else:
             rests = [(0, n - 1)]
         track = np.concatenate([pos, quat], axis=1)
@@ -233,6 +261,13 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
         # depth error), so what lies under what is decided before anything is moved
         others = [(j, meshes[n], est_rest[j]) for j, n in enumerate(demo.object_names)
                   if j != k and n in meshes and j in dz_of]
+        if k == manipulated and vertices is not None:
+            # a rest is on a support: still, but higher above the table than the depth error
+            # reaches, is the hand holding it still (a clip cut at the top of a lift)
+            rests = [(a, b) for a, b in rests if (a, b) == (0, n - 1) or _under(
+                vertices, _mean_pose(pos[a:b + 1], quat[a:b + 1]), others) is not None
+                or _lowest_z(vertices, _mean_pose(pos[a:b + 1], quat[a:b + 1]))
+                <= cfg.max_float_m]
         for a, b in rests:
             rest = _mean_pose(pos[a:b + 1], quat[a:b + 1])
             if vertices is not None:
@@ -254,6 +289,9 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
                 dz_of.setdefault(k, move)
                 est_rest.setdefault(k, rest - np.r_[move, np.zeros(4)])
             rest_poses.append(rest)
+        if k == manipulated and len(rests) == 1 and rests[0] != (0, n - 1):
+            # one rest (a clip cut mid-motion): the motion takes its correction unchanged
+            track = _shift_motion(track, rests[0], rest_poses[0], at_start=rests[0][0] == 0)
         if len(rests) == 2:
             track = _blend_motion(track, rests, rest_poses)
         for (a, b), rest in zip(rests, rest_poses, strict=True):
