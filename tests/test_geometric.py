@@ -84,6 +84,73 @@ def test_primitive_sdf_matches_objects() -> None:
                                    atol=1e-8)
 
 
+def test_fused_sdf_matches_autograd() -> None:
+    """The hand-written SDF gradient equals autograd through PrimitiveSDF, dense and with
+    candidates, on every task object (points inside, on and outside)."""
+    import torch
+
+    from v2p_envs.objects import get_object
+    from v2p_envs.refine.fused import prepare, sdf_value
+    from v2p_envs.tasks import get_task
+
+    gen = torch.Generator().manual_seed(0)
+    for task in TASK_NAMES:
+        sdf = PrimitiveSDF(get_object(get_task(task).manipulated.object_name))
+        pts = (torch.rand(2000, 3, generator=gen, dtype=torch.float64) - 0.5) * 0.3
+        for cand in (None, sdf.nearest(pts, 4)):
+            a, b = pts.clone().requires_grad_(), pts.clone().requires_grad_()
+            ref = sdf(a, cand)
+            ref.pow(2).sum().backward()
+            out = sdf_value(b, prepare(sdf, cand))
+            out.pow(2).sum().backward()
+            np.testing.assert_allclose(out.detach().numpy(), ref.detach().numpy(), atol=1e-12)
+            np.testing.assert_allclose(b.grad.numpy(), a.grad.numpy(), atol=1e-10)
+
+
+def test_fused_chain_and_table_match_autograd() -> None:
+    """The hand-written chain FK and point gather give HumanHand.forward's values and
+    autograd's gradients (pose, wrist rotation, wrist position; table rows)."""
+    import torch
+
+    from v2p_envs import rotations
+    from v2p_envs.human import HumanHand
+    from v2p_envs.refine.fused import hand_frames, table_points
+
+    gen = torch.Generator().manual_seed(1)
+
+    def rand(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=gen, dtype=torch.float64)
+
+    hand, beta = HumanHand("right", use_env=False), 0.5 * rand(10)
+    pose, aa, pos = 0.5 * rand(6, 15, 3), rand(6, 3), rand(6, 3)
+    grads = []
+    for fused in (False, True):
+        x = [pose.clone().requires_grad_(), aa.clone().requires_grad_(),
+             pos.clone().requires_grad_()]
+        rot = rotations.axis_angle_to_matrix(x[1])
+        if fused:
+            out = hand_frames(hand, x[0], beta, rot, x[2])
+        else:
+            fk = hand.forward(x[0], beta, rot, x[2], return_transforms=True)
+            out = (fk.transforms[..., :3, :3], fk.transforms[..., :3, 3], fk.keypoints)
+        weights = torch.Generator().manual_seed(2)
+        loss = sum((o * torch.randn(o.shape, generator=weights, dtype=o.dtype)).sum()
+                   for o in out)
+        grads.append([o.detach() for o in out] + list(torch.autograd.grad(loss, x)))
+    for ref, got in zip(*grads, strict=True):
+        np.testing.assert_allclose(got.numpy(), ref.numpy(), atol=1e-12)
+    table, row, local = rand(40, 12).requires_grad_(), torch.arange(300) % 40, rand(300, 3)
+    g = table.index_select(0, row)
+    ref = g[:, 0:3] * local[:, 0:1] + g[:, 3:6] * local[:, 1:2] + g[:, 6:9] * local[:, 2:3]
+    ref = ref + g[:, 9:]
+    w = rand(300, 3)
+    (g_ref,) = torch.autograd.grad((ref * w).sum(), table)
+    out = table_points(table, row, local)
+    (g_out,) = torch.autograd.grad((out * w).sum(), table)
+    np.testing.assert_allclose(out.detach().numpy(), ref.detach().numpy(), atol=1e-14)
+    np.testing.assert_allclose(g_out.numpy(), g_ref.numpy(), atol=1e-14)
+
+
 def test_contact_rule_hysteresis_and_cleanup() -> None:
     rule = ContactRule(on_m=0.004, off_m=0.010, median_frames=1)
     d = np.full((40, 5), 0.05)

@@ -35,11 +35,14 @@ Constraints") and moves the *hand* onto the *object* (the object track is kept a
 3. **Local stage**: per contact frame, increments of the finger pose ``dtheta`` (15 x 3, +-0.1
    rad), root orientation ``dr`` and translation ``dt`` (search range 0.2 x the global bounds:
    +-0.02 rad, +-0.01 m), minimising ``sum_t L_c,t + w_sm L_s + w_reg |delta|^2`` (w_sm = w_reg
-   = 1; at most 2000 iterations, tolerance 1e-7). ``L_s`` is the squared second difference
-   (acceleration x dt^2, metres) of the 21 refined keypoints in the object frame over
-   consecutive contact frames. All contact frames are one vectorised problem (batched FK, torch
-   autograd gradients, one L-BFGS-B call). The increments are taken from the hand after a
-   robust temporal filter of its pose *relative to the object* over each contact run
+   = 1; at most 2000 iterations, tolerance 1e-7 per frame problem: the batched problem is the
+   sum of F frame problems, so its L-BFGS-B ``ftol`` is F x 1e-7, the same per-frame stopping
+   rule; 1e-7 on the sum ran 5-8x more iterations on the last 0.1 % of the loss). ``L_s`` is
+   the squared second difference (acceleration x dt^2, metres) of the 21 refined keypoints in
+   the object frame over consecutive contact frames. All contact frames are one vectorised
+   problem (batched FK, torch autograd, the hot spots' gradients written out in
+   :mod:`v2p_envs.refine.fused`; one L-BFGS-B call). The increments are taken from the hand
+   after a robust temporal filter of its pose *relative to the object* over each contact run
    (:mod:`v2p_envs.refine.smooth`: a grasp is near-rigid in the object frame, the two
    estimators' jitters are not), and the loss has a hard penetration term (ours, see 5).
 4. **Propagation**: a frame outside ``F_c`` takes the increment of its nearest contact frame

@@ -109,11 +109,17 @@ class HandObjectModel:
         if self.side == "left":  # FK_left(θ', M R M, M t) = M FK_right(θ, R, t): pose mirrored
             hand_pose, wrist_rot = mirror_hand_pose(hand_pose), mirror_wrist_rot(wrist_rot)
             wrist_pos = wrist_pos * _torch().as_tensor(_MIRROR, dtype=wrist_pos.dtype)
-        fk = self.geo.hand.forward(hand_pose, beta, wrist_rot, wrist_pos, return_transforms=True)
-        kp = fk.keypoints
+        if hand_pose.dim() == 3 and wrist_rot.dim() == 3:  # (F, ...): the fused chain
+            from v2p_envs.refine.fused import hand_frames
+
+            rot, trans, kp = hand_frames(self.geo.hand, hand_pose, beta, wrist_rot, wrist_pos)
+        else:
+            fk = self.geo.hand.forward(hand_pose, beta, wrist_rot, wrist_pos,
+                                       return_transforms=True)
+            rot, trans, kp = fk.transforms[..., :3, :3], fk.transforms[..., :3, 3], fk.keypoints
         if self.side == "left":
             kp = kp * _torch().as_tensor(_MIRROR, dtype=kp.dtype)
-        return JointFrames(fk.transforms[..., :3, :3], fk.transforms[..., :3, 3], kp)
+        return JointFrames(rot, trans, kp)
 
     def points(self, fr: JointFrames, rows: Any, ids: Any) -> Any:
         """World positions (...,) + (3,) of hand points ``ids`` at frame rows ``rows`` (index
@@ -124,6 +130,27 @@ class HandObjectModel:
         if self.side == "left":
             out = out * _torch().as_tensor(_MIRROR, dtype=out.dtype)
         return out
+
+    def object_table(self, fr: JointFrames, frames: Any) -> Any:
+        """(F * 16, 12) rows ``[R e_x, R e_y, R e_z, t]`` (the columns of R, then t) of every
+        joint frame in the manipulated object's frame at ``frames`` (F,): a point rigid in joint
+        j of row f is at ``R p_local + t`` in object coordinates (a left hand's mirror folded
+        in). Gathering one row per point is the cheapest differentiable way to pose a sparse set
+        of points (:func:`v2p_envs.refine.fused.table_points`)."""
+        torch = _torch()
+        rot, org = fr.rot, fr.trans
+        if self.side == "left":
+            m = torch.as_tensor(_MIRROR, dtype=rot.dtype)
+            rot, org = rot * m[:, None], org * m
+        orot, opos = self.obj_rot[frames], self.obj_pos[frames]
+        cols = torch.einsum("fji,fkjl->fkli", orot, rot)  # (R_obj^T R_j)^T: rows are columns
+        t = torch.einsum("fji,fkj->fki", orot, org - opos[:, None])
+        return torch.cat([cols.flatten(-2), t], -1).reshape(-1, 12)
+
+    def table_rows(self, rows: Any, ids: Any) -> tuple[Any, Any]:
+        """For :meth:`object_table`: the table row of each point (flat) and its local offset."""
+        flat_rows, flat_ids = rows.reshape(-1), ids.reshape(-1)
+        return flat_rows * 16 + self.parent[flat_ids], self.local[flat_ids]
 
     def all_points(self, fr: JointFrames) -> tuple[Any, Any]:
         """(pads (F, 5, 3), collision points (F, S, 3)), world."""

@@ -18,8 +18,9 @@ from v2p_envs import rotations
 from v2p_envs.demo import HumanDemo
 from v2p_envs.refine.config import GeometricConfig
 from v2p_envs.refine.contact import prealign_scale
+from v2p_envs.refine.fused import prepare, sdf_value, table_points
 from v2p_envs.refine.loss import LossWeights, contact_loss, penetration_cost
-from v2p_envs.refine.model import HandObjectModel
+from v2p_envs.refine.model import HandObjectModel, JointFrames
 
 
 def _torch() -> Any:
@@ -90,43 +91,49 @@ def increments(init: HandState, frames: np.ndarray, idx: np.ndarray, part: HandS
 
 class _Active:
     """Active collision points (flat (frame row, point id) pairs: those within ``margin`` of the
-    object) and each point's and pad's SDF candidates, chosen at a starting configuration."""
+    object) and each point's and pad's SDF candidates, chosen at a starting configuration, with
+    every per-point constant (table rows, offsets, radii, weights, candidate primitives) gathered
+    once, since a solve evaluates the same set hundreds of times."""
 
     def __init__(self, model: HandObjectModel, frames: Any, pads: Any, points: Any,
-                 margin: float, k: int) -> None:
+                 point_w: Any, margin: float, k: int) -> None:
         torch = _torch()
+        n = len(frames)
         with torch.no_grad():
             clear = model.signed_distance(points, frames) - model.radii
         self.fi, self.si = torch.nonzero(clear < margin, as_tuple=True)
         self.n = int(self.fi.numel())
         self.frames = frames
-        self.pad_cand = model.sdf.nearest(model.to_object(pads, frames), k)
-        self.point_cand = model.sdf.nearest(self._local(model, points[self.fi, self.si]), k)
+        self.radii, self.point_w = model.radii[self.si], point_w[self.si]
+        pad_row, pad_local = model.table_rows(
+            torch.arange(n)[:, None].expand(n, 5), model.pad_ids[None].expand(n, 5))
+        pt_row, pt_local = model.table_rows(self.fi, self.si)
+        # pads first, then the active points: one gather and one SDF call per evaluation
+        self.row, self.local = torch.cat([pad_row, pt_row]), torch.cat([pad_local, pt_local])
+        local = torch.cat([model.to_object(pads, frames).reshape(-1, 3),
+                           model.to_object(points, frames)[self.fi, self.si]])
+        self.n_pads = 5 * n
+        self.cand = prepare(model.sdf, model.sdf.nearest(local, k))
 
-    def _local(self, model: HandObjectModel, pts: Any) -> Any:
-        f = self.frames[self.fi]
-        x = pts - model.obj_pos[f]
-        rot = model.obj_rot[f]  # local_j = sum_i x_i R_ij
-        return x[:, 0:1] * rot[:, 0] + x[:, 1:2] * rot[:, 1] + x[:, 2:3] * rot[:, 2]
+    def posed(self, model: HandObjectModel, fr: JointFrames) -> Any:
+        """Object-frame positions (F 5 + A, 3) of the pads, then the active points, of posed
+        joint frames ``fr``."""
+        return table_points(model.object_table(fr, self.frames), self.row, self.local)
 
-    def losses(self, model: HandObjectModel, pads: Any, points: Any, contact: Any,
-               point_w: Any, finger_w: Any, w: LossWeights, dists: Any = None) -> Any:
-        """Per-frame contact loss (F,): pads (F, 5, 3), the active points (A, 3) (or their
-        precomputed ``dists`` = :meth:`distances`)."""
-        torch = _torch()
-        pad_d, clear = dists if dists is not None else self.distances(model, pads, points)
-        zeros = torch.zeros(pad_d.shape[:1] + (1,), dtype=pad_d.dtype)
-        per = contact_loss(pad_d, contact, zeros, zeros, finger_w, w)
+    def distances(self, model: HandObjectModel, local: Any) -> tuple[Any, Any]:
+        """Pad signed distances (F, 5) and active-point clearances (A,) of the object-frame
+        points ``local`` from :meth:`posed`."""
+        d = sdf_value(local, self.cand)
+        return d[: self.n_pads].reshape(-1, 5), d[self.n_pads:] - self.radii
+
+    def loss(self, dists: tuple[Any, Any], contact: Any, finger_w: Any, w: LossWeights) -> Any:
+        """The summed contact loss of the active set from :meth:`distances`."""
+        pad_d, clear = dists
+        zeros = pad_d.new_zeros(pad_d.shape[:1] + (1,))
+        out = contact_loss(pad_d, contact, zeros, zeros, finger_w, w).sum()
         if self.n:
-            per = per.index_add(0, self.fi, point_w[self.si] * penetration_cost(clear, w))
-        return per
-
-    def distances(self, model: HandObjectModel, pads: Any, points: Any) -> tuple[Any, Any]:
-        """Pad signed distances (F, 5) and active-point clearances (A,)."""
-        pad_d = model.sdf(model.to_object(pads, self.frames), self.pad_cand)
-        clear = (model.sdf(self._local(model, points), self.point_cand) - model.radii[self.si]
-                 if self.n else pads.new_zeros(0))
-        return pad_d, clear
+            out = out + (self.point_w * penetration_cost(clear, w)).sum()
+        return out
 
 
 def _hard(d: Any, w: Any, cfg: GeometricConfig) -> Any:
@@ -239,7 +246,7 @@ class _Problem:
         torch = _torch()
         self.model, self.cfg, self.w = model, cfg, cfg.weights
         self.use_points = points
-        self.n = n = len(frame_idx)
+        self.n = len(frame_idx)
         self.frames = torch.as_tensor(frame_idx)
         self.theta, self.rot, self.pos = state.tensors(self.frames)
         self.centre = torch.as_tensor(model.camera_centre[frame_idx])
@@ -248,8 +255,6 @@ class _Problem:
         self.point_w = model.point_weights(self.w.finger_weights)
         if not points:  # pads only: the paper's L_c over the fingertips v_f
             self.point_w = self.point_w * 0.0
-        self.pad_rows = torch.arange(n)[:, None].expand(n, 5)
-        self.pad_ids = model.pad_ids[None].expand(n, 5)
         ext = model.demo.camera_extrinsics
         ray = self.pos - self.centre
         self.ray = ray / ray.norm(dim=-1, keepdim=True)  # unit ray to each raw wrist
@@ -257,8 +262,10 @@ class _Problem:
         self.uv0 = None if ext is None else self._project(self.pos)
 
     def posed(self, x: Any, d: Any, active: _Active | None = None) -> tuple[Any, Any, Any]:
-        """(pads (F, 5, 3), points (all (F, S, 3) or the active (A, 3)), keypoints (F, 21, 3));
-        ``x`` (7,) or None (identity), ``d`` (F, 51) or None (zero)."""
+        """(pads, points, keypoints (F, 21, 3) world); ``x`` (7,) or None (identity), ``d``
+        (F, 51) or None (zero). Without ``active``: world pads (F, 5, 3) and all collision
+        points (F, S, 3); with it, the object-frame pads and active points (F 5 + A, 3) of
+        :meth:`_Active.posed`, and None."""
         theta, rot, pos = self.theta, self.rot, self.pos
         if x is not None:
             pos = self.centre + x[0] * (pos - self.centre) + x[1:4]
@@ -271,8 +278,7 @@ class _Problem:
         if active is None:
             pads, pts = self.model.all_points(fr)
         else:
-            pads = self.model.points(fr, self.pad_rows, self.pad_ids)
-            pts = self.model.points(fr, active.fi, active.si)
+            pads, pts = active.posed(self.model, fr), None
         return pads, pts, fr.keypoints
 
     def contact_loss(self, pads: Any, pts: Any, active: _Active | None) -> Any:
@@ -281,8 +287,8 @@ class _Problem:
             per = _exact_losses(self.model, self.frames, pads, pts, self.contact, self.point_w,
                                 self.finger_w, self.w)
             return float(per.sum())
-        return active.losses(self.model, pads, pts, self.contact, self.point_w, self.finger_w,
-                             self.w).sum()
+        return active.loss(active.distances(self.model, pads), self.contact,
+                           self.finger_w, self.w)
 
     def hard(self, active: _Active, dists: tuple[Any, Any]) -> Any:
         """The hard penetration term (ours, ``resolve_weight``, ``resolve_depth_m``; see
@@ -292,7 +298,7 @@ class _Problem:
         out = _hard(pad_d, self.finger_w, self.cfg) + _gap(pad_d, self.contact, self.finger_w,
                                                              self.cfg)
         if active.n:
-            out = out + _hard(clear, self.point_w[active.si], self.cfg)
+            out = out + _hard(clear, active.point_w, self.cfg)
         return out
 
     def hard_exact(self, pads: Any, pts: Any) -> float:
@@ -311,7 +317,8 @@ class _Problem:
         with torch.no_grad():
             pads, pts, _ = self.posed(x, d)
         margin = self.cfg.active_margin_m if self.use_points else -np.inf
-        return _Active(self.model, self.frames, pads, pts, margin, self.cfg.candidates)
+        return _Active(self.model, self.frames, pads, pts, self.point_w, margin,
+                       self.cfg.candidates)
 
     def global_reg(self, x: Any) -> Any:
         """The paper's ``w_reg (|dT|^2 + |dR|^2 + (s - 1)^2)`` plus, with ``w_proj`` and known
@@ -439,10 +446,9 @@ def local_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
         extra = cfg.w_reg * (d * d).sum() + cfg.w_sm * prob.smoothness(kp)
         if active is None:
             return prob.contact_loss(pads, pts, None), extra + prob.hard_exact(pads, pts)
-        dists = active.distances(model, pads, pts)
-        per = active.losses(model, pads, pts, prob.contact, prob.point_w, prob.finger_w,
-                            prob.w, dists)
-        return per.sum(), extra + prob.hard(active, dists)
+        dists = active.distances(model, pads)
+        return (active.loss(dists, prob.contact, prob.finger_w, prob.w),
+                extra + prob.hard(active, dists))
 
     def exact_parts(zv: np.ndarray) -> tuple[float, float]:
         with torch.no_grad():
@@ -464,7 +470,7 @@ def local_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray,
     info: dict[str, Any] = {"frames": n, "variables": n * 51, "loss_initial": loss0,
                             "contact_loss_initial": contact0}
     z = _rounds(fun_of, lambda zv: exact_parts(zv)[0], start, z, cfg.local_maxiter,
-                cfg.local_tol, cfg.max_rounds, info)
+                cfg.local_tol * n, cfg.max_rounds, info)
     delta = z.reshape(n, 51) * bound
     info["contact_loss_final"] = exact_parts(z)[1]
     info["max_abs"] = {"finger_rad": float(np.abs(delta[:, :45]).max(initial=0)),
@@ -500,10 +506,9 @@ def resolve_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarra
         reg = cfg.w_reg * (d * d).sum()
         if active is None:
             return prob.contact_loss(pads, pts, None) + prob.hard_exact(pads, pts) + float(reg)
-        dists = active.distances(model, pads, pts)
-        per = active.losses(model, pads, pts, prob.contact, prob.point_w, prob.finger_w,
-                            prob.w, dists)
-        return per.sum() + reg + prob.hard(active, dists)
+        dists = active.distances(model, pads)
+        return (active.loss(dists, prob.contact, prob.finger_w, prob.w) + reg
+                + prob.hard(active, dists))
 
     def exact(zv: np.ndarray) -> float:
         with torch.no_grad():
@@ -515,7 +520,7 @@ def resolve_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarra
     z = np.zeros(n * 51)
     info: dict[str, Any] = {"frames": n, "loss_initial": exact(z)}
     z = _rounds(lambda active: (lambda zt: objective(zt, active)), exact, start, z,
-                cfg.local_maxiter, cfg.local_tol, cfg.max_rounds, info)
+                cfg.local_maxiter, cfg.local_tol * n, cfg.max_rounds, info)
     return z.reshape(n, 51) * bound, info
 
 
