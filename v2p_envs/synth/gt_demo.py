@@ -8,8 +8,9 @@ a far pre-grasp (opened hand, backed off along the approach direction) to the pr
 :func:`~v2p_envs.synth.grasp.closure_path`, touching only at the end) and then holds still with
 contact on for ``SQUEEZE_S`` (the squeeze phase: the replay's grip force builds up there, before
 the lift); during *lift*, *task* and *place* the hand holds the grasp rigidly in the object frame;
-during *retreat* it plays the closure backwards in half the retreat and leaves. World frame,
-metres, wxyz.
+during *retreat* it opens the fingers along the closure path backwards in half the retreat (the
+wrist backing off after ``1 - WRIST_LEAD`` of the opening, or the task's ``RELEASE_LAG``) and
+leaves. World frame, metres, wxyz.
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ from scipy.spatial.transform import Rotation, Slerp
 from ..demo import HumanDemo
 from ..human import FINGERS, HumanHand
 from ..tasks import get_task
-from .task_motion import GRASP_S, min_jerk, object_path
+from .task_motion import GRASP_S, RELEASE_LAG, min_jerk, object_path
 
-WRIST_LEAD = 0.7  # fraction of the closure (opening) in which the wrist reaches (leaves)
+WRIST_LEAD = 0.7  # fraction of the closure in which the wrist reaches the grasp
 
 
 @dataclass(frozen=True)
@@ -102,7 +103,8 @@ def build_gt_demo(task: str, rng: np.random.Generator, grasp: object | None = No
     first = tau <= 0.5
     progress = 1.0 - 2.0 * tau[first]
     s_fingers = min_jerk(progress)
-    rel[idx[first]] = _blend(p_rel, g_rel, min_jerk(np.clip(progress / WRIST_LEAD, 0.0, 1.0)))
+    lag = RELEASE_LAG.get(spec.name, 1.0 - WRIST_LEAD)  # the wrist waits for the fingers
+    rel[idx[first]] = _blend(p_rel, g_rel, min_jerk(np.clip(progress / (1.0 - lag), 0.0, 1.0)))
     q = closure_path(grasp, rel[idx[first]], q_pre + s_fingers[:, None] * (q_grasp - q_pre),
                      s_fingers, before=q_grasp, after=q_pre)
     theta[idx[first]] = hinges_to_pose(q)

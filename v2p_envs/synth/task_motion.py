@@ -167,6 +167,13 @@ SCRIPTS: dict[str, Callable[[TaskSpec], list[Segment]]] = {
     "hold_microphone": _hold_microphone,
 }
 APPROACH_S, RETREAT_S = 0.8, 0.8
+# Release before withdrawal, per task: the fraction of the finger opening after which the wrist
+# starts backing off (default 0.3, the closure played backwards). A microphone left standing on
+# its 25 mm base is tipped by fingers still wrapped round it when the wrist pulls away
+# (HoldMicrophone, Arti-MANO replay: 0.3 and 0.4 fail, 0.5-0.7 succeed). Not global: at 0.6 the
+# fingers opening in place pushed the tumbler and the brush (PourCup and UseBrush with Arti-MANO
+# then failed at 219/237 and 201/219; Shadow gained PlaceOrange and UseToothbrush).
+RELEASE_LAG = {"hold_microphone": 0.6}
 GRASP_S = 0.8  # closure: the wrist reaches the grasp pose and the fingers close on the object
 SQUEEZE_S = 0.4  # then the hand holds still (contact on) while the squeeze builds up
 
