@@ -69,4 +69,9 @@ def test_c1_variant_is_rebuilt_when_the_refined_demo_changes(root):
     refined.replace(wrist_pos=refined.wrist_pos + 0.001).save(refined_path)  # a changed C1
     assert build_references(plan, root, progress=False) == [path]
     moved = RobotDemo.load(path)
-    assert moved.quality["source_refined"] == HumanDemo.load(refined_path).content_hash()
+    assert moved.quality["source_refined"] == HumanDemo.load(refined_path).data_hash()
+    # a regeneration that only changed its recorded timings rebuilds nothing
+    again = HumanDemo.load(refined_path)
+    history = again.history[:-1] + ({**again.history[-1], "timings_s": {"total_s": -1.0}},)
+    again.replace(history=history).save(refined_path)
+    assert build_references(plan, root, progress=False) == []

@@ -216,6 +216,16 @@ class _Demo:
             digest.update(np.ascontiguousarray(value).tobytes())
         return digest.hexdigest()[:16]
 
+    def data_hash(self) -> str:
+        """Short sha256 over the data fields only (not the JSON ones: history, quality): equal
+        for a regeneration that differs only in its recorded timings."""
+        digest = hashlib.sha256(self.SCHEMA.encode())
+        for key, value in sorted(self._to_arrays().items()):
+            if key not in self._JSON_FIELDS:
+                digest.update(key.encode())
+                digest.update(np.ascontiguousarray(value).tobytes())
+        return digest.hexdigest()[:16]
+
     def _to_arrays(self) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {"schema": np.array(self.SCHEMA)}
         for f in dataclasses.fields(self):

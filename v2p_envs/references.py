@@ -171,7 +171,8 @@ def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
         uses_c1 = not gt and _USES[variant][0]
         if uses_c1 and task not in refined:  # the shipped file when current, else C1 now
             refined[task] = _refined_for(human, root / task / "human_refined.npz")
-        refined_hash = refined[task].content_hash() if uses_c1 else None
+        # the data hash: re-running C1 rewrites its timings, not its result
+        refined_hash = refined[task].data_hash() if uses_c1 else None
         if not force and _up_to_date(path, human.content_hash(), variant, refined_hash):
             continue
         if gt:
