@@ -9,6 +9,10 @@ mean fraction of the reference replayed, mean stable fraction. Writes
 ``out/bench/references.{json,md}``.
 
     python benchmarks/bench_references.py [--tasks ...] [--hands ...] [--variants ...]
+        [--merge out/bench/references.json]
+
+``--merge``: keep the rows of an earlier run that this run does not replay (after rebuilding
+part of the references, replay only those and merge; the replay is deterministic).
 """
 
 from __future__ import annotations
@@ -99,8 +103,14 @@ def main() -> None:
     parser.add_argument("--hands", nargs="*", default=list(HAND_NAMES))
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
     parser.add_argument("--out", default="out/bench/references")
+    parser.add_argument("--merge", default=None, help="earlier references.json to update")
     args = parser.parse_args()
     rows = run(args.tasks, args.hands, args.variants)
+    if args.merge:
+        key = lambda r: (r["task"], r["hand"], r["variant"])  # noqa: E731
+        fresh = {key(r): r for r in rows}
+        old = json.loads(Path(args.merge).read_text())["rows"]
+        rows = [fresh.pop(key(r), r) for r in old] + list(fresh.values())
     table = markdown(rows)
     print(table)
     out = Path(args.out)
