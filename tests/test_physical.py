@@ -38,6 +38,26 @@ def test_stability_tells_a_holding_grasp_from_an_open_hand(orange_arti):
     assert not dropped.stable.any() and dropped.seat_pos_m[0] > 0.03  # it falls (onto the table)
 
 
+def test_validation_cache_resimulates_only_changed_frames(orange_arti):
+    """A cached validation equals an uncached one, and only frames whose state changed are
+    simulated again (a frame is its own rollout)."""
+    frames = contact_frames(orange_arti)[::10]
+    cache: dict = {}
+    first = validate(orange_arti, frames=frames, cache=cache)
+    assert len(cache) == len(frames)
+    plain = validate(orange_arti, frames=frames)
+    np.testing.assert_array_equal(first.drift_pos_m, plain.drift_pos_m)
+    np.testing.assert_array_equal(first.seated_pose, plain.seated_pose)
+    opened, target = orange_arti.qpos.copy(), orange_arti.control_qpos.copy()
+    opened[frames[1], 6:] = target[frames[1], 6:] = load_hand("arti_mano").neutral_qpos
+    loose = orange_arti.replace(qpos=opened, target_qpos=target)
+    again = validate(loose, frames=frames, cache=cache)
+    assert len(cache) == len(frames) + 1  # the changed frame only
+    fresh = validate(loose, frames=frames)
+    np.testing.assert_array_equal(again.stable, fresh.stable)
+    np.testing.assert_array_equal(again.drift_rot_rad, fresh.drift_rot_rad)
+
+
 def held_tol(report) -> float:
     return 0.005  # StabilityConfig.tol_pos_m: the hold phase drift bound
 

@@ -114,7 +114,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     cfg = config or PhysicalConfig()
     t0 = time.perf_counter()
     core = _core(robot)
-    before = validate(robot, cfg.stability, core=core)
+    sims: dict = {}  # stability results by frame state: only changed frames are re-simulated
+    before = validate(robot, cfg.stability, core=core, cache=sims)
     task = get_task(robot.task)
     k_obj = list(robot.object_names).index(task.manipulated.name)
     hand = load_hand(robot.hand, side=robot.side)
@@ -127,7 +128,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         robot, table_frames = _cleared(robot, gm_table, k_obj, cfg)
     checked = before
     if table_frames:
-        checked = validate(robot, cfg.stability, frames=before.contact_frames, core=core)
+        checked = validate(robot, cfg.stability, frames=before.contact_frames, core=core,
+                           cache=sims)
     n_t, n_x = robot.n_frames, robot.qpos.shape[1]
     delta_wrist = np.zeros((n_t, 6))  # object-frame wrist correction
     delta_joint = np.zeros((n_t, n_x - 6))
@@ -160,7 +162,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
             probe = robot.replace(qpos=_row(robot.qpos, f, res.x),
                                   target_qpos=_row(robot.control_qpos, f,
                                                    res.x + robot.control_qpos[f] - robot.qpos[f]))
-            held += bool(validate(probe, cfg.stability, frames=np.array([f]), core=core).stable[0])
+            held += bool(validate(probe, cfg.stability, frames=np.array([f]), core=core,
+                                  cache=sims).stable[0])
             repairs.append({"frame": int(f), "energy_before": res.energy_before,
                             "energy_after": res.energy_after, "iterations": res.iterations,
                             "min_dist_before_m": float(res.dist_before.min(initial=0.0)),
@@ -188,7 +191,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
                         delta_joint[f] = delta_joint[edge]
     bar.close()
     refined = _corrected(robot, weight, delta_wrist, delta_joint, k_obj, hand)
-    after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
+    after = validate(refined, cfg.stability, frames=before.contact_frames, core=core,
+                     cache=sims)
     # keep a run's repair only where the simulation says it clearly helped: a grasp that closes
     # in the model (E_ge ~ 0) can hold no better in MuJoCo, and a repair that makes a few more
     # frames hold still moves the hand (measured on PourCup-XHand: stable 16% -> 16%, and the
@@ -203,13 +207,15 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
             reverted += 1
     if reverted:
         refined = _corrected(robot, weight, delta_wrist, delta_joint, k_obj, hand)
-        after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
+        after = validate(refined, cfg.stability, frames=before.contact_frames, core=core,
+                         cache=sims)
     seat_rounds = 0
     for _ in range(cfg.seat_iterations if len(repairs) else 0):
         if after.stable.all():
             break
         trial = _seat_compensated(refined, after, k_obj, cfg)
-        trial_report = validate(trial, cfg.stability, frames=before.contact_frames, core=core)
+        trial_report = validate(trial, cfg.stability, frames=before.contact_frames, core=core,
+                                cache=sims)
         if trial_report.stable_fraction <= after.stable_fraction:
             break
         refined, after, seat_rounds = trial, trial_report, seat_rounds + 1
@@ -217,7 +223,8 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         refined, again = _cleared(refined, gm_table, k_obj, cfg)
         if again:
             table_frames = sorted(set(table_frames) | set(again))
-            after = validate(refined, cfg.stability, frames=before.contact_frames, core=core)
+            after = validate(refined, cfg.stability, frames=before.contact_frames, core=core,
+                             cache=sims)
     refined = _inside_wrist_box(refined, original)
     refined = _refresh_sites(refined, hand)
     elapsed = time.perf_counter() - t0

@@ -96,8 +96,14 @@ def contact_frames(robot: RobotDemo, config: StabilityConfig | None = None,
 
 
 def validate(robot: RobotDemo, config: StabilityConfig | None = None,
-             frames: np.ndarray | None = None, core: object | None = None) -> StabilityReport:
-    """Check the stability of ``frames`` (default: the contact frames) of ``robot``."""
+             frames: np.ndarray | None = None, core: object | None = None,
+             cache: dict | None = None) -> StabilityReport:
+    """Check the stability of ``frames`` (default: the contact frames) of ``robot``.
+
+    ``cache`` (a dict kept by the caller across calls on the same ``core``): a frame's result
+    is a pure function of its initial state and held controls (each is its own rollout, from a
+    cold warm-start), so frames whose state and controls were simulated before are not
+    simulated again; C2 re-validates a demo after each change to a few of its frames."""
     from mujoco import rollout
 
     from ..envs.core import object_rotation_error
@@ -126,14 +132,22 @@ def validate(robot: RobotDemo, config: StabilityConfig | None = None,
         mujoco.mj_getState(model, data, init[i], _STATE)
     n_seat = max(1, round(cfg.seat_s / model.opt.timestep))
     nstep = n_seat + max(1, round(cfg.horizon_s / model.opt.timestep))
-    datas = [mujoco.MjData(model) for _ in range(cfg.threads)]
-    with rollout.Rollout(nthread=cfg.threads) as pool:
-        state, _ = pool.rollout(model, datas, init, np.repeat(control[:, None], nstep, axis=1),
-                                nstep=nstep)
     q0 = 1 + ids.obj_qadr  # FULLPHYSICS state: time, then qpos
+    cache = {} if cache is None else cache
+    keys = [init[i].tobytes() + control[i].tobytes() + repr(cfg).encode()
+            for i in range(len(frames))]
+    todo = [i for i, key in enumerate(keys) if key not in cache]
+    if todo:
+        datas = [mujoco.MjData(model) for _ in range(cfg.threads)]
+        with rollout.Rollout(nthread=cfg.threads) as pool:
+            state, _ = pool.rollout(model, datas, init[todo],
+                                    np.repeat(control[todo, None], nstep, axis=1), nstep=nstep)
+        for j, i in enumerate(todo):  # the object's pose after the seat and at the end
+            cache[keys[i]] = (state[j, n_seat - 1, q0:q0 + 7].copy(),
+                              state[j, -1, q0:q0 + 7].copy())
     start = robot.object_pose[frames, m_index]
-    seated_pose = state[:, n_seat - 1, q0:q0 + 7]
-    end_pose = state[:, -1, q0:q0 + 7]
+    seated_pose = np.array([cache[k][0] for k in keys])
+    end_pose = np.array([cache[k][1] for k in keys])
     rot_start, rot_seat, rot_end = (_rotations(x[:, 3:]) for x in (start, seated_pose, end_pose))
     seat_pos = np.linalg.norm(seated_pose[:, :3] - start[:, :3], axis=1)
     seat_rot = object_rotation_error(rot_seat, rot_start, core.symmetry)
@@ -142,7 +156,7 @@ def validate(robot: RobotDemo, config: StabilityConfig | None = None,
     stable = ((seat_pos <= cfg.seat_pos_m) & (seat_rot <= cfg.seat_rot_rad)
               & (drift_pos <= cfg.tol_pos_m) & (drift_rot <= cfg.tol_rot_rad))
     return StabilityReport(frames, stable, drift_pos, drift_rot, seat_pos, seat_rot,
-                           seated_pose.copy())
+                           seated_pose)
 
 
 def _rotations(quat: np.ndarray) -> np.ndarray:
