@@ -127,3 +127,22 @@ def test_every_task_ships_gt_raw_and_manifest(task):
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["gt_geometry"]["max_penetration_mm"] <= 2.0
     assert "replay_gt_arti_mano" in manifest and "raw_errors" in manifest
+
+
+@pytest.mark.parametrize("task", ["place_orange", "hold_microphone"])
+def test_retreat_releases_before_withdrawing(task):
+    """In the retreat the fingers open first; the wrist starts backing off after the task's
+    release lag (the microphone waits until the fingers are mostly open)."""
+    from v2p_envs.synth.gt_demo import WRIST_LEAD
+    from v2p_envs.synth.task_motion import RELEASE_LAG
+
+    gt = HumanDemo.load(data_dir("trajectories") / task / "human_gt.npz")
+    idx = np.flatnonzero(np.array(object_path(task).phase) == "retreat")
+    opening = idx[: len(idx) // 2]  # the first half of the retreat opens the hand
+    before = idx[0] - 1
+    wrist = np.linalg.norm(gt.wrist_pos[opening] - gt.wrist_pos[opening[0]], axis=1)
+    fingers = np.abs(gt.hand_pose[opening] - gt.hand_pose[before]).max(axis=(1, 2))
+    first_wrist = int(np.argmax(wrist > 5e-4))  # the first frame the wrist has backed off
+    lag = RELEASE_LAG.get(task, 1.0 - WRIST_LEAD)
+    assert fingers[first_wrist - 1] > 0.0  # the fingers were opening while the wrist stayed
+    assert first_wrist / len(opening) == pytest.approx(lag, abs=1.5 / len(opening))
