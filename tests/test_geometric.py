@@ -21,7 +21,7 @@ from v2p_envs.refine import (
 from v2p_envs.refine.model import HandObjectModel
 from v2p_envs.refine.report import relative_error
 from v2p_envs.refine.sdf import PrimitiveSDF
-from v2p_envs.refine.smooth import filtered_increments, smooth_relative
+from v2p_envs.refine.smooth import filtered_increments, smooth_free, smooth_relative
 from v2p_envs.refine.stages import (
     HandState,
     apply_global,
@@ -237,7 +237,8 @@ def test_bounds_and_propagation() -> None:
     gt = _clip(gt, first - 30, first + 30)  # 30 approach frames, 30 hold frames
     rng = np.random.default_rng(1)
     noisy = gt.replace(wrist_pos=gt.wrist_pos + rng.normal(0, 0.004, (60, 3)), contact=None)
-    cfg = dataclasses.replace(FAST, resolve=False, object_track=False)  # the stages alone
+    # the stages alone, propagation as the paper gives it (no filter of the free frames after)
+    cfg = dataclasses.replace(FAST, resolve=False, object_track=False, smooth_free=False)
     res = refine_geometric(noisy, cfg)
     info = res.info
     assert not info["input_consistency"]["consistent"]
@@ -275,6 +276,31 @@ def test_bounds_and_propagation() -> None:
     np.testing.assert_allclose(got[:, 48:], prop[nearest[rest], 48:], atol=1e-12)
     np.testing.assert_allclose(got[:, :45], prop[nearest[rest], :45], atol=1e-12)
     np.testing.assert_allclose(got[:, 45:48], prop[nearest[rest], 45:48], atol=1e-9)
+
+
+def test_smooth_free_filters_only_the_frames_outside_contact() -> None:
+    """The approach and retreat lose their per-frame jitter; contact frames are untouched and
+    a smooth motion outside contact passes (nearly) unchanged."""
+    rng = np.random.default_rng(3)
+    n = 80
+    t = np.arange(n)
+    frames = (t >= 30) & (t < 60)
+    path = np.stack([0.3 * t / n, 0.1 * np.sin(t / 20.0), 0.05 + 0.001 * t], axis=1)
+    noisy = path + rng.normal(0, 0.004, (n, 3))
+    theta = 0.3 + rng.normal(0, 0.06, (n, 15, 3))
+    rot = np.tile(np.eye(3), (n, 1, 1))
+    state = HandState(theta, rot, noisy)
+    obj_rot, obj_pos = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    out = smooth_free(state, obj_rot, obj_pos, frames, 7, 3.0)
+    np.testing.assert_array_equal(out.wrist_pos[frames], noisy[frames])
+    np.testing.assert_array_equal(out.hand_pose[frames], theta[frames])
+    free = ~frames
+    err_before = np.linalg.norm(noisy[free] - path[free], axis=1).mean()
+    err_after = np.linalg.norm(out.wrist_pos[free] - path[free], axis=1).mean()
+    assert err_after < 0.5 * err_before
+    assert np.abs(out.hand_pose[free] - 0.3).mean() < 0.5 * np.abs(theta[free] - 0.3).mean()
+    clean = smooth_free(HandState(theta, rot, path.copy()), obj_rot, obj_pos, frames, 7, 3.0)
+    assert np.abs(clean.wrist_pos - path).max() < 2e-3  # a smooth reach is kept
 
 
 def test_propagation_filter_and_smoothing_ignore_a_jump() -> None:

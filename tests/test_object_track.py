@@ -81,3 +81,24 @@ def test_c1_and_its_ablation_run_on_the_consolidated_track():
     np.testing.assert_array_equal(ablation.wrist_pos, raw.wrist_pos)
     shipped = HumanDemo.load(data_dir("trajectories") / "hammer" / "human_refined.npz")
     np.testing.assert_array_equal(shipped.object_pose, expected.object_pose)
+
+
+def test_a_rest_on_another_object_touches_it_and_nothing_interpenetrates():
+    """The estimate sank the orange 3.9 mm into the plate at its last rest and the hammer's
+    handle 3.8 mm into its rest; consolidated, each touches (within 0.5 mm, MuJoCo's gap)."""
+    from v2p_envs.objects import get_object
+    from v2p_envs.refine.object_track import _Pair
+    from v2p_envs.tasks import get_task
+
+    last = {}
+    for task, a, b in (("place_orange", "orange", "plate"), ("hammer", "hammer", "rest")):
+        raw = HumanDemo.load(data_dir("trajectories") / task / "human_raw.npz")
+        out, _ = consolidate_objects(raw)
+        names = {o.name: o.object_name for o in get_task(task).objects}
+        pair = _Pair((get_object(names[a]), get_object(names[b])))
+        i, j = list(out.object_names).index(a), list(out.object_names).index(b)
+        pose = np.asarray(out.object_pose)
+        gaps = [pair.gap((pose[f, i], pose[f, j])) for f in (0, out.n_frames - 1)]
+        assert min(gaps) >= -5e-4, (task, gaps)
+        last[task] = gaps[1]
+    assert abs(last["place_orange"]) <= 5e-4  # put down on the plate: in touch, not floating

@@ -188,6 +188,40 @@ class ObjectDef:
         boxes = [p.aabb() for p in self.primitives]
         return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
+    def vessel_parts(self) -> tuple[int, ...]:
+        """A hollow object's vessel: its bottom disc (primitive 0) and every primitive centred
+        within 1.15 x the disc's radius plus 2 mm (the wall ring); the rest (a mug's handle at
+        1.6 x) is not."""
+        if not self.hollow:
+            raise ValueError(f"object {self.name!r} is not hollow: it has no vessel")
+        base = self.primitives[0]
+        if base.kind != "cylinder":
+            raise ValueError(f"object {self.name!r}: a vessel's primitive 0 is its bottom disc "
+                             f"(a cylinder), got {base.kind!r}")
+        reach = 1.15 * base.size[0] + 0.002  # a plate's rim leans out past its disc
+        centre = np.asarray(base.pos[:2], float)
+        return tuple(i for i, p in enumerate(self.primitives)
+                     if np.linalg.norm(np.asarray(p.pos[:2], float) - centre) <= reach)
+
+    def solid_hull(self, body: tuple[int, ...] | None = None) -> ObjectDef:
+        """The object with its cavity filled: the vessel's (bottom disc + wall ring) outer
+        cylinder. ``body``: the vessel's primitives (None: all); the others (a mug's handle) are
+        kept as they are, after the cylinder (primitive 0). What a watertight reconstruction of
+        a vessel from one view looks like, and what a grasp that wraps its outside sees."""
+        from dataclasses import replace
+
+        if body is None:
+            lo, hi, rest = *self.bounding_box(), ()
+        else:
+            vessel = replace(self, primitives=tuple(self.primitives[i] for i in body))
+            lo, hi = vessel.bounding_box()
+            rest = tuple(p for i, p in enumerate(self.primitives) if i not in body)
+        radius = float(min(hi[0] - lo[0], hi[1] - lo[1])) / 2.0
+        centre = (float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2, float(lo[2] + hi[2]) / 2)
+        solid = Primitive("cylinder", (radius, float(hi[2] - lo[2]) / 2.0), centre)
+        return replace(self, name=f"{self.name}_hull", primitives=(solid, *rest), hollow=False,
+                       cavity_point=None)
+
     @property
     def rest_height(self) -> float:
         """z (m) of the origin that puts the lowest point on the table (identity orientation)."""

@@ -32,7 +32,11 @@ class GeometricConfig:
     * ``spacing_m`` (collision-point spacing), ``active_margin_m``, ``candidates``,
       ``max_rounds``: the active-set evaluation of the loss (exact at the end of every solve).
     * ``global_fingers``: a finger-pose offset shared by all frames in the global stage (the
-      estimator's per-demo articulation bias); ``global_points``: the penetration of all
+      estimator's per-demo articulation bias), its regulariser ``global_finger_w * w_reg
+      |dθ|^2`` (at 1 the offset traded against the depth scale: on HoldMicrophone the scale
+      stopped at 1.03 where the hand needed ~1.12, the fingers curling further round the handle
+      instead; relative-error reduction >= 50 % on 6/8 tasks at 1 and at 10, 8/8 at 3);
+      ``global_points``: the penetration of all
       collision points enters the global loss (not only the pads); ``global_stride`` /
       ``global_frames``: the global stage uses every ``global_stride``-th contact frame, at most
       ``global_frames`` of them; ``global_starts`` / ``global_starts_max`` /
@@ -51,7 +55,10 @@ class GeometricConfig:
       mug) let the hand slide 6 cm along the rays to a second contact-consistent placement.
     * ``smooth_median_frames`` / ``smooth_sigma_frames``: the robust temporal filter of the
       hand's pose relative to the object over contact runs, and of the propagated increments
-      (:mod:`v2p_envs.refine.smooth`).
+      (:mod:`v2p_envs.refine.smooth`); ``smooth_free`` / ``free_median_frames``: the filter on
+      the frames outside ``F_c`` after propagation (the approach and retreat keep the
+      estimators' jitter otherwise; a 7-frame median, since a 25-frame one would clip the arc
+      of a reach and the hand track has no tracker jumps to remove there).
     * ``resolve``, ``resolve_trigger_m``, ``resolve_depth_m``, ``resolve_weight``: the hard
       penetration term ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` added to the local
       stage, and the resolution pass on every frame still deeper than ``resolve_trigger_m``
@@ -66,6 +73,11 @@ class GeometricConfig:
       separation penalty (10 (d - 1 mm)^2 in metres^2) is outweighed by the radian-scale
       regulariser for a pad 8 mm off, which left Hammer's index and middle pads 7-9 mm from
       the handle in every contact frame.
+    * ``table_term``: the hard term's form on every collision point's height above the table
+      top (world z = 0, the plane the object track rests objects on), in all three stages: C1
+      saw only the object and pushed hands up to 27 mm into the table where a hand estimate
+      was low relative to the object (pour_cup, pour_mug, hammer, use_toothbrush), which C2's
+      table clearance then had to undo by moving the grasp.
     * ``object_track``: the object tracks are consolidated first
       (:mod:`v2p_envs.refine.object_track`: tracker jumps re-filled, jitter smoothed, rests held
       still and lifted out of the table), also in the ``stages=()`` ablation, since it stands for
@@ -99,15 +111,19 @@ class GeometricConfig:
     candidates: int = 4
     max_rounds: int = 4
     global_fingers: bool = True
+    global_finger_w: float = 3.0
     global_points: bool = True
     smooth_median_frames: int = 25
     smooth_sigma_frames: float = 3.0
+    smooth_free: bool = True
+    free_median_frames: int = 7
     resolve: bool = True
     resolve_trigger_m: float = 0.0025
     resolve_depth_m: float = 0.0015
     resolve_weight: float = 1e2
     resolve_escalations: int = 2  # re-runs of the pass, weight x10 each, on frames still deep
     gap_close: bool = True
+    table_term: bool = True
     gap_depth_m: float = 0.0015
     consistent_skip: bool = True
     object_track: bool = True

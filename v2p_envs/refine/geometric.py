@@ -54,6 +54,12 @@ Constraints") and moves the *hand* onto the *object* (the object track is kept a
    took a propagated increment) get increments in the local bounds that minimise the local
    loss plus ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` on every collision point.
 
+**The table** (ours): every stage keeps the collision points above the table top with the hard
+term's form (``table_term``), and a hollow vessel is its outer hull (cavity filled,
+:meth:`~v2p_envs.objects.ObjectDef.solid_hull`; a mug's handle kept): what a watertight
+reconstruction from one view gives, and a finger the estimate put through a thin wall is
+otherwise trapped inside, between wall, bottom and table.
+
 **Distances.** ``dist(v_f, O)`` is the exact signed distance of the pad to the object's primitives
 (:class:`v2p_envs.refine.sdf.PrimitiveSDF`, the same formulas as ``ObjectDef.signed_distance``)
 in the object's estimated frame, rather than a nearest point of a point cloud: it is signed (a
@@ -84,7 +90,7 @@ from v2p_envs.refine.config import GeometricConfig
 from v2p_envs.refine.contact import ContactRule, contact_flags, frame_runs, nearest_contact
 from v2p_envs.refine.model import HandObjectModel
 from v2p_envs.refine.object_track import consolidate_objects
-from v2p_envs.refine.smooth import filtered_increments, smooth_relative
+from v2p_envs.refine.smooth import filtered_increments, smooth_free, smooth_relative
 from v2p_envs.refine.stages import (
     HandState,
     apply_global,
@@ -358,13 +364,18 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
         nearest = nearest_contact(frames)
         state = apply_local(state1, prop[nearest])
         _set_rows(state, idx, local)
+        if cfg.smooth_free:  # the approach and retreat lose their per-frame jitter too
+            state = smooth_free(state, obj_rot, obj_pos, frames, cfg.free_median_frames,
+                                cfg.smooth_sigma_frames)
         info["local"]["smoothing"] = {"median_frames": cfg.smooth_median_frames,
-                                      "sigma_frames": cfg.smooth_sigma_frames}
+                                      "sigma_frames": cfg.smooth_sigma_frames,
+                                      "outside_contact_median_frames":
+                                          cfg.free_median_frames if cfg.smooth_free else None}
         info["local"]["propagation"] = ("nearest contact frame (earlier on ties), of the "
                                         "run-filtered increments")
     if cfg.resolve and frames.any():
         t0 = time.perf_counter()
-        before = clearance_min(model, state)
+        before = clearance_min(model, state, cfg.table_term)
         bad = np.flatnonzero(before < -cfg.resolve_trigger_m)
         info["resolve"] = {"frames": bad.tolist(), "min_clearance_before_m": float(before.min())}
         solves, rcfg = [], cfg
@@ -376,11 +387,12 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
             solves.append({**solve, "weight": rcfg.resolve_weight, "frames_idx": bad.tolist()})
             # still too deep (a fingertip curled far in prices ~1e-3 against the contact
             # terms): the same pass again on those frames with a 10x stiffer penalty
-            bad = bad[clearance_min(model, state)[bad] < -cfg.resolve_trigger_m]
+            bad = bad[clearance_min(model, state, cfg.table_term)[bad] < -cfg.resolve_trigger_m]
             rcfg = dataclasses.replace(rcfg, resolve_weight=10.0 * rcfg.resolve_weight)
         if solves:
             info["resolve"]["solve"] = solves
-        info["resolve"]["min_clearance_after_m"] = float(clearance_min(model, state).min())
+        after = clearance_min(model, state, cfg.table_term)
+        info["resolve"]["min_clearance_after_m"] = float(after.min())
         timings["resolve_s"] = time.perf_counter() - t0
     if not frames.any():
         info["warning"] = "no contact frames found: the hand was not moved by the contact stages"

@@ -71,7 +71,12 @@ class HandObjectModel:
         self.side = demo.side
         self.object_index = list(demo.object_names).index(name)
         self.object_def = get_object(spec.manipulated.object_name)
-        self.sdf = PrimitiveSDF(self.object_def)
+        # A vessel is its outer hull here: a watertight reconstruction from one view does not
+        # see the cavity's depth, and the thin-walled cavity is a trap for the solver (a finger
+        # an estimate put through the wall sits inside, between wall, bottom and table).
+        shape = (self.object_def.solid_hull(self.object_def.vessel_parts())
+                 if self.object_def.hollow else self.object_def)
+        self.sdf = PrimitiveSDF(shape)
         self.geo = HandGeometry(HumanHand("right", use_env=False), np.asarray(demo.hand_shape))
         pose = np.array(demo.object_pose[:, self.object_index])
         self.obj_pos = torch.as_tensor(pose[:, :3])

@@ -24,8 +24,12 @@ estimate, per object:
    bounds) is put on the table, from above or below (the shared depth error moves objects
    along the camera rays: an orange floated 3 cm up, a carton 7 cm), moved along its camera
    ray, as the depth error moved it (C1 then finds the hand's own depth error along the rays);
-   one resting on another object moves with it (the same error), never into the table.
-   Supports first; before the blend, so the motion moves with its rests.
+   one resting on another object moves with it (the same error), then along its ray until the
+   two just touch (the estimate's relative depth error sank an orange 3.9 mm into the plate,
+   which the simulator resolves with a jolt), never into the table, and out of any object it
+   would sink into (the hammer lies on the table with its handle 3.8 mm into its rest: the
+   rotation error tilts it). Gaps as MuJoCo computes them (``mj_geomDistance``). Supports first; before the blend, so the motion moves with its
+   rests.
 
 A pure function of the estimate; the history records the outlier frames and the rests.
 """
@@ -213,6 +217,48 @@ def _lowest_z(vertices: np.ndarray, pose: np.ndarray) -> float:
     return float((_rot(pose[3:]).apply(vertices)[:, 2] + pose[2]).min())
 
 
+class _Pair:
+    """Two objects as MuJoCo mocap bodies, for their signed gap as the simulator sees it."""
+
+    def __init__(self, defs: tuple[Any, Any]) -> None:
+        import mujoco
+
+        spec = mujoco.MjSpec()
+        self.geoms: list[list[str]] = []
+        for i, d in enumerate(defs):
+            body = spec.worldbody.add_body(name=f"o{i}", mocap=True)
+            self.geoms.append([g.name for g in d.add_to_body(body, prefix=f"o{i}_")])
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        ids = [[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in g]
+               for g in self.geoms]
+        self.pairs = [(a, b) for a in ids[0] for b in ids[1]]
+
+    def gap(self, poses: tuple[np.ndarray, np.ndarray], reach: float = 0.05) -> float:
+        """Smallest signed distance (m; < 0: penetration depth) between the geoms, capped at
+        ``reach``."""
+        import mujoco
+
+        for i in (0, 1):
+            self.data.mocap_pos[i], self.data.mocap_quat[i] = poses[i][:3], poses[i][3:]
+        mujoco.mj_kinematics(self.model, self.data)
+        return min(mujoco.mj_geomDistance(self.model, self.data, a, b, reach, None)
+                   for a, b in self.pairs)
+
+
+def _seat(rest: np.ndarray, centre: np.ndarray | None, pair: _Pair,
+          support: np.ndarray) -> np.ndarray:
+    """The displacement along the camera ray that puts a rest in touch with its support: the
+    estimate's relative depth error leaves one sunk into (or floating over) the other."""
+    move = np.zeros(3)
+    for _ in range(4):  # the gap is not exactly linear in the height (a sphere in a dish)
+        gap = pair.gap((np.r_[rest[:3] + move, rest[3:]], support))
+        if abs(gap) < 2e-4:
+            break
+        move = move + _along_ray(rest[:3] + move, centre, -gap)
+    return move
+
+
 def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
                         ) -> tuple[HumanDemo, dict[str, Any]]:
     """The demo with its object tracks consolidated (module docstring) and the summary."""
@@ -234,9 +280,11 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
         manipulated], "objects": {}}
     meshes = {name: np.asarray(get_object(objects[name]).mesh().vertices)
               for name in demo.object_names if name in objects}
+    defs = {name: get_object(objects[name]) for name in demo.object_names if name in objects}
     order = [manipulated] + [k for k in range(demo.n_objects) if k != manipulated]
     dz_of: dict[int, np.ndarray] = {}  # each object's first rest's displacement
     est_rest: dict[int, np.ndarray] = {}  # and that rest's estimated pose
+    done: set[int] = set()  # objects whose track is final
     ext = demo.camera_extrinsics
     centres = None if ext is None else np.asarray(ext)[:, :3, 3]  # world-from-camera
     for k in reversed(order):  # the others first: the manipulated object's rests need them
@@ -280,9 +328,21 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
                 centre = None if centres is None else np.median(centres[a:b + 1], axis=0)
                 move = (_along_ray(rest[:3], centre, -z) if under is None
                         else dz_of[under].copy())
+                if under is not None and under in done:  # in touch with it, as at rest
+                    sup = demo.object_names[under]
+                    move = move + _seat(np.r_[rest[:3] + move, rest[3:]], centre,
+                                        _Pair((defs[name], defs[sup])), poses[a, under])
                 if _lowest_z(vertices, rest) + move[2] < 0.0:
                     move = move + _along_ray(rest[:3] + move, centre,
                                              -(_lowest_z(vertices, rest) + move[2]))
+                for j in sorted(done):  # out of any object it would sink into (a tool lying
+                    # on the table with its handle on a rest: the rotation error tilts it in)
+                    if j == k or demo.object_names[j] not in defs:
+                        continue
+                    pair = _Pair((defs[name], defs[demo.object_names[j]]))
+                    here = np.r_[rest[:3] + move, rest[3:]]
+                    if pair.gap((here, poses[a, j])) < -2e-4:
+                        move = move + _seat(here, centre, pair, poses[a, j])
                 if np.any(move != 0.0):
                     rest[:3] += move
                     lifted.append(float(move[2]))
@@ -297,6 +357,7 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
         for (a, b), rest in zip(rests, rest_poses, strict=True):
             track[a:b + 1] = rest
         poses[:, k] = track
+        done.add(k)
         info["objects"][name] = {"outlier_frames": int(bad.sum()),
                                  "rests": [[int(a), int(b)] for a, b in rests],
                                  "moved_up_m": [float(v) for v in lifted]}

@@ -20,6 +20,13 @@ loss only has to remove the (slowly varying) biases.
 paper's rule). A single contact frame's increment contains that frame's jitter, which the rule
 would copy to every frame of the gap, so the increments are propagated after the same robust
 filter over the contact run (:func:`filtered_increments`).
+
+**Frames outside** ``F_c`` (approach, release, retreat) keep the estimators' per-frame jitter
+after propagation (6 mm along the ray, 0.06 rad per finger component): a robot replaying it
+sweeps its fingers +-1 cm per frame next to the object and knocks it before the grasp (the
+estimate-chain references of UseBrush and Hammer did). :func:`smooth_free` runs the same filter
+over those runs, with the neighbouring (already smoothed) contact frames as context so the run
+joins them without a step.
 """
 
 from __future__ import annotations
@@ -70,6 +77,41 @@ def smooth_relative(state: Any, obj_rot: np.ndarray, obj_pos: np.ndarray, frames
         out.wrist_pos[a:b] = obj_pos[a:b] + np.einsum("tij,tj->ti", obj_rot[a:b], p)
         out.wrist_rot[a:b] = np.einsum("tij,tjk->tik", obj_rot[a:b], r)
         out.hand_pose[a:b] = _filter(state.hand_pose[a:b], median, sigma)
+    return out
+
+
+def _odd_pad(x: np.ndarray, front: int, back: int) -> np.ndarray:
+    """``x`` extended by point reflection about its end values (``2 x_0 - x_k``): a filter then
+    keeps a linear trend at the ends (edge repetition bends a reach by ~sigma x speed)."""
+    head = 2 * x[:1] - x[1:front + 1][::-1] if front else x[:0]
+    tail = 2 * x[-1:] - x[-back - 1:-1][::-1] if back else x[:0]
+    return np.concatenate([head, x, tail])
+
+
+def smooth_free(state: Any, obj_rot: np.ndarray, obj_pos: np.ndarray, frames: np.ndarray,
+                median: int, sigma: float) -> Any:
+    """A copy of ``state`` whose runs *outside* ``frames`` (T,) have their wrist pose in the
+    object frame and finger pose filtered as in :func:`smooth_relative`; each run is filtered
+    together with up to ``max(median // 2, 3 sigma)`` frames of context on each side, which
+    keep their values, and at the demo's ends the positions and finger angles are extended by
+    point reflection (a reach in the first frames keeps its speed)."""
+    out = type(state)(state.hand_pose.copy(), state.wrist_rot.copy(), state.wrist_pos.copy())
+    n, pad = len(frames), max(median // 2, int(np.ceil(3 * sigma)))
+    rel_pos = np.einsum("tji,tj->ti", obj_rot, state.wrist_pos - obj_pos)
+    rel_q = np.asarray(rotations.matrix_to_quat(np.einsum("tji,tjk->tik", obj_rot,
+                                                          state.wrist_rot)))
+    for a, b in frame_runs(~np.asarray(frames, dtype=bool)):
+        lo, hi = max(0, a - pad), min(n, b + pad)
+        front = min(pad, hi - lo - 1) if lo == 0 else 0
+        back = min(pad, hi - lo - 1) if hi == n else 0
+        keep = slice(front + a - lo, front + b - lo)
+        p = _filter(_odd_pad(rel_pos[lo:hi], front, back), median, sigma)[keep]
+        theta = _filter(_odd_pad(state.hand_pose[lo:hi], front, back), median, sigma)[keep]
+        q = np.asarray(rotations.quat_to_matrix(_quat_filter(rel_q[lo:hi], median, sigma)))
+        r = q[a - lo:b - lo]
+        out.wrist_pos[a:b] = obj_pos[a:b] + np.einsum("tij,tj->ti", obj_rot[a:b], p)
+        out.wrist_rot[a:b] = np.einsum("tij,tjk->tik", obj_rot[a:b], r)
+        out.hand_pose[a:b] = theta
     return out
 
 

@@ -96,12 +96,21 @@ class _Active:
     once, since a solve evaluates the same set hundreds of times."""
 
     def __init__(self, model: HandObjectModel, frames: Any, pads: Any, points: Any,
-                 point_w: Any, margin: float, k: int) -> None:
+                 point_w: Any, margin: float, k: int, table: bool = False) -> None:
         torch = _torch()
         n = len(frames)
         with torch.no_grad():
             clear = model.signed_distance(points, frames) - model.radii
         self.fi, self.si = torch.nonzero(clear < margin, as_tuple=True)
+        # points near the table top (world z = 0): their height is R_obj[2] . p_obj + t_obj[2]
+        near = (points[..., 2] - model.radii < margin) if table else clear.new_zeros(
+            clear.shape, dtype=torch.bool)
+        ti, tsi = torch.nonzero(near, as_tuple=True)
+        self.n_table = int(ti.numel())
+        self.table_rz = model.obj_rot[frames[ti], 2]
+        self.table_tz = model.obj_pos[frames[ti], 2]
+        self.table_radii, self.table_w = model.radii[tsi], point_w[tsi]
+        t_row, t_local = model.table_rows(ti, tsi)
         self.n = int(self.fi.numel())
         self.frames = frames
         self.radii, self.point_w = model.radii[self.si], point_w[self.si]
@@ -109,7 +118,8 @@ class _Active:
             torch.arange(n)[:, None].expand(n, 5), model.pad_ids[None].expand(n, 5))
         pt_row, pt_local = model.table_rows(self.fi, self.si)
         # pads first, then the active points: one gather and one SDF call per evaluation
-        self.row, self.local = torch.cat([pad_row, pt_row]), torch.cat([pad_local, pt_local])
+        self.row = torch.cat([pad_row, pt_row, t_row])
+        self.local = torch.cat([pad_local, pt_local, t_local])
         local = torch.cat([model.to_object(pads, frames).reshape(-1, 3),
                            model.to_object(points, frames)[self.fi, self.si]])
         self.n_pads = 5 * n
@@ -120,15 +130,20 @@ class _Active:
         joint frames ``fr``."""
         return table_points(model.object_table(fr, self.frames), self.row, self.local)
 
-    def distances(self, model: HandObjectModel, local: Any) -> tuple[Any, Any]:
-        """Pad signed distances (F, 5) and active-point clearances (A,) of the object-frame
-        points ``local`` from :meth:`posed`."""
-        d = sdf_value(local, self.cand)
-        return d[: self.n_pads].reshape(-1, 5), d[self.n_pads:] - self.radii
+    def distances(self, model: HandObjectModel, local: Any) -> tuple[Any, Any, Any]:
+        """Pad signed distances (F, 5), active-point clearances (A,) and the table points'
+        heights above the table top (B,) of the object-frame points ``local`` from
+        :meth:`posed`."""
+        m = self.n_pads + self.n
+        d = sdf_value(local[:m], self.cand)
+        tp = local[m:]  # the table points' height above the table top, minus their radius
+        height = (tp[:, 0] * self.table_rz[:, 0] + tp[:, 1] * self.table_rz[:, 1]
+                  + tp[:, 2] * self.table_rz[:, 2] + self.table_tz - self.table_radii)
+        return d[: self.n_pads].reshape(-1, 5), d[self.n_pads:] - self.radii, height
 
-    def loss(self, dists: tuple[Any, Any], contact: Any, finger_w: Any, w: LossWeights) -> Any:
+    def loss(self, dists: tuple[Any, Any, Any], contact: Any, finger_w: Any, w: LossWeights) -> Any:
         """The summed contact loss of the active set from :meth:`distances`."""
-        pad_d, clear = dists
+        pad_d, clear = dists[:2]
         zeros = pad_d.new_zeros(pad_d.shape[:1] + (1,))
         out = contact_loss(pad_d, contact, zeros, zeros, finger_w, w).sum()
         if self.n:
@@ -290,16 +305,31 @@ class _Problem:
         return active.loss(active.distances(self.model, pads), self.contact,
                            self.finger_w, self.w)
 
-    def hard(self, active: _Active, dists: tuple[Any, Any]) -> Any:
+    def hard(self, active: _Active, dists: tuple[Any, Any, Any]) -> Any:
         """The hard penetration term (ours, ``resolve_weight``, ``resolve_depth_m``; see
         :func:`resolve_stage`) on the pads and the active points, and its separation twin on
         the contact pads (``gap_close``, ``gap_depth_m``)."""
-        pad_d, clear = dists
+        pad_d, clear, _ = dists
         out = _hard(pad_d, self.finger_w, self.cfg) + _gap(pad_d, self.contact, self.finger_w,
                                                              self.cfg)
         if active.n:
             out = out + _hard(clear, active.point_w, self.cfg)
-        return out
+        return out + self.table(active, dists)
+
+    def table(self, active: _Active, dists: tuple[Any, Any, Any]) -> Any:
+        """The hard term on the active points' height above the table top (``table_term``,
+        ours): the table is a surface like the object's, and a hand estimate that is a
+        centimetre low relative to the object sinks into it wherever the object rests."""
+        height = dists[2]
+        if not active.n_table:
+            return height.new_zeros(())
+        return _hard(height, active.table_w, self.cfg)
+
+    def table_exact(self, pts: Any) -> float:
+        if not (self.cfg.table_term and self.use_points):
+            return 0.0
+        with _torch().no_grad():
+            return float(_hard(pts[..., 2] - self.model.radii, self.point_w, self.cfg))
 
     def hard_exact(self, pads: Any, pts: Any) -> float:
         torch = _torch()
@@ -310,7 +340,7 @@ class _Problem:
             clear = self.model.signed_distance(pts, self.frames) - self.model.radii
             return float(_hard(pad_d, self.finger_w, self.cfg)
                          + _gap(pad_d, self.contact, self.finger_w, self.cfg)
-                         + _hard(clear, self.point_w, self.cfg))
+                         + _hard(clear, self.point_w, self.cfg)) + self.table_exact(pts)
 
     def active(self, x: Any, d: Any) -> _Active:
         torch = _torch()
@@ -318,7 +348,7 @@ class _Problem:
             pads, pts, _ = self.posed(x, d)
         margin = self.cfg.active_margin_m if self.use_points else -np.inf
         return _Active(self.model, self.frames, pads, pts, self.point_w, margin,
-                       self.cfg.candidates)
+                       self.cfg.candidates, self.cfg.table_term and self.use_points)
 
     def global_reg(self, x: Any) -> Any:
         """The paper's ``w_reg (|dT|^2 + |dR|^2 + (s - 1)^2)`` plus, with ``w_proj`` and known
@@ -398,13 +428,16 @@ def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray
 
     def prior(xt: Any, d: Any) -> Any:
         out = prob.global_reg(xt)
-        return out + cfg.w_reg * (d[0] * d[0]).sum() if d is not None else out
+        if d is None:
+            return out
+        return out + cfg.global_finger_w * cfg.w_reg * (d[0] * d[0]).sum()
 
     def exact(zv: np.ndarray) -> float:
         with torch.no_grad():
             xt, d = split(torch.as_tensor(zv))
             pads, pts, _ = prob.posed(xt, d)
-            return prob.contact_loss(pads, pts, None) + float(prior(xt, d))
+            return (prob.contact_loss(pads, pts, None) + float(prior(xt, d))
+                    + prob.table_exact(pts))
 
     def start(zv: np.ndarray) -> _Active:
         return prob.active(*split(torch.as_tensor(zv)))
@@ -412,8 +445,10 @@ def global_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarray
     def fun_of(active: _Active) -> Any:
         def fun(zt: Any) -> Any:
             xt, d = split(zt)
-            pads, pts, _ = prob.posed(xt, d, active)
-            return prob.contact_loss(pads, pts, active) + prior(xt, d)
+            pads, _, _ = prob.posed(xt, d, active)
+            dists = active.distances(model, pads)
+            return (active.loss(dists, prob.contact, prob.finger_w, prob.w) + prior(xt, d)
+                    + prob.table(active, dists))
 
         return fun
 
@@ -524,12 +559,15 @@ def resolve_stage(model: HandObjectModel, state: HandState, frame_idx: np.ndarra
     return z.reshape(n, 51) * bound, info
 
 
-def clearance_min(model: HandObjectModel, state: HandState) -> np.ndarray:
-    """The smallest collision-point clearance (T,) of each frame (metres; < 0 penetrates)."""
+def clearance_min(model: HandObjectModel, state: HandState, table: bool = False) -> np.ndarray:
+    """The smallest collision-point clearance (T,) of each frame (metres; < 0 penetrates), to
+    the object and, with ``table``, to the table top (world z = 0)."""
     torch = _torch()
     with torch.no_grad():
         pads, pts = model.all_points(model.frames(*state.tensors()))
         frames = torch.arange(model.n_frames)
         clear = model.signed_distance(pts, frames) - model.radii
+        if table:  # the table top too
+            clear = torch.minimum(clear, pts[..., 2] - model.radii)
         pad_d = model.signed_distance(pads, frames)
         return torch.minimum(clear.min(-1).values, pad_d.min(-1).values).numpy()

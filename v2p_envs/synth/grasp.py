@@ -353,26 +353,9 @@ def torch_cross(a: Any, b: Any) -> Any:
 
 
 def solid_hull(obj: Any, body: tuple[int, ...] | None = None) -> Any:
-    """The object with its cavity filled: a vessel's (bottom disc + wall ring) outer cylinder,
-    for grasps that wrap its outside (a thumb must not hook over the rim into it).
-
-    ``body``: the indices of the vessel's primitives (None: all of them); the others (a mug's
-    handle) are kept as they are, after the cylinder (which is primitive 0)."""
-    from dataclasses import replace
-
-    from v2p_envs.objects import Primitive
-
-    if body is None:
-        lo, hi, rest = *obj.bounding_box(), ()
-    else:
-        vessel = replace(obj, primitives=tuple(obj.primitives[i] for i in body))
-        lo, hi = vessel.bounding_box()
-        rest = tuple(p for i, p in enumerate(obj.primitives) if i not in body)
-    radius = float(min(hi[0] - lo[0], hi[1] - lo[1])) / 2.0
-    centre = (float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2, float(lo[2] + hi[2]) / 2)
-    solid = Primitive("cylinder", (radius, float(hi[2] - lo[2]) / 2.0), centre)
-    return replace(obj, name=f"{obj.name}_hull", primitives=(solid, *rest), hollow=False,
-                   cavity_point=None)
+    """The object with its cavity filled (:meth:`~v2p_envs.objects.ObjectDef.solid_hull`), for
+    grasps that wrap its outside (a thumb must not hook over the rim into it)."""
+    return obj.solid_hull(body)
 
 
 def synthesize_grasp(
