@@ -28,8 +28,8 @@ estimate, per object:
    two just touch (the estimate's relative depth error sank an orange 3.9 mm into the plate,
    which the simulator resolves with a jolt), never into the table, and out of any object it
    would sink into (the hammer lies on the table with its handle 3.8 mm into its rest: the
-   rotation error tilts it). Gaps as MuJoCo computes them (``mj_geomDistance``). Supports first; before the blend, so the motion moves with its
-   rests.
+   rotation error tilts it). Gaps as MuJoCo computes them (``mj_geomDistance``). Supports
+   first; before the blend, so the motion moves with its rests.
 
 A pure function of the estimate; the history records the outlier frames and the rests.
 """
