@@ -25,9 +25,12 @@ from v2p_envs.refine.smooth import filtered_increments, smooth_free, smooth_rela
 from v2p_envs.refine.stages import (
     HandState,
     apply_global,
+    apply_local,
+    clearance_min,
     global_stage,
     increments,
     local_bounds,
+    resolve_stage,
 )
 from v2p_envs.tasks import TASK_NAMES
 
@@ -434,3 +437,45 @@ def test_cli_refine_writes_demo_and_report(tmp_path, orange_gt: HumanDemo) -> No
     demo = HumanDemo.load(out / "place_orange" / "human_refined.npz")
     assert demo.history[-1]["raw_file_sha256"]
     assert (out / "refine_report.json").is_file() and (out / "refine_report.md").is_file()
+
+
+def _table_height(model: HandObjectModel, state: HandState) -> np.ndarray:
+    """Lowest collision-point surface height above the table top (T,), metres."""
+    import torch
+
+    with torch.no_grad():
+        _, pts = model.all_points(model.frames(*state.tensors()))
+        return (pts[..., 2] - model.radii).min(-1).values.numpy()
+
+
+def test_resolution_lifts_a_hand_out_of_the_table_only_with_the_table_term() -> None:
+    """Approach frames lowered until the hand is 6 mm into the table top, far from the orange:
+    the resolution pass lifts them to within resolve_depth of it; without the table term the
+    hand is left where it is."""
+    demo = _clip(_load("place_orange", "gt"), 0, 40)
+    model = HandObjectModel(demo)
+    state = HandState.of(demo)
+    idx = np.arange(4)  # approach frames, moved 25 cm aside and down into the table
+    state.wrist_pos[:, 1] += 0.25
+    state.wrist_pos[:, 2] -= _table_height(model, state)[idx].min() + 0.006
+    assert _table_height(model, state)[idx].min() == pytest.approx(-0.006, abs=1e-9)
+    assert clearance_min(model, state)[idx].min() > 0.01  # nowhere near the orange
+    contact = np.zeros((len(idx), 5), bool)
+    for on in (True, False):
+        cfg = dataclasses.replace(FAST, table_term=on)
+        delta, _ = resolve_stage(model, state, idx, contact, cfg)
+        out = apply_local(HandState(state.hand_pose[idx], state.wrist_rot[idx],
+                                    state.wrist_pos[idx]), delta)
+        after = _table_height(model, HandState(
+            np.concatenate([out.hand_pose, state.hand_pose[4:]]),
+            np.concatenate([out.wrist_rot, state.wrist_rot[4:]]),
+            np.concatenate([out.wrist_pos, state.wrist_pos[4:]])))[idx]
+        if on:
+            assert after.min() >= -cfg.resolve_depth_m - 5e-4
+            assert clearance_min(model, HandState(
+                np.concatenate([out.hand_pose, state.hand_pose[4:]]),
+                np.concatenate([out.wrist_rot, state.wrist_rot[4:]]),
+                np.concatenate([out.wrist_pos, state.wrist_pos[4:]])), table=True)[idx].min() \
+                >= -cfg.resolve_depth_m - 5e-4
+        else:
+            assert after.min() < -0.005

@@ -221,3 +221,21 @@ def test_add_to_body_rgba_override_and_prefix() -> None:
     np.testing.assert_allclose(geoms[0].rgba, (0.1, 0.2, 0.3, 1.0))  # wooden handle
     assert not np.allclose(geoms[1].rgba, (0.1, 0.2, 0.3, 1.0))  # steel head keeps its colour
     spec.compile()
+
+
+def test_vessel_parts_and_solid_hull() -> None:
+    """A vessel's parts are its disc and wall ring (a mug's handle is not); its hull is one
+    solid cylinder round them, the handle kept, and contains the cavity."""
+    from v2p_envs.objects import get_object
+
+    mug, cup = get_object("mug"), get_object("cup")
+    parts = mug.vessel_parts()
+    assert parts == tuple(range(25))  # disc + 24 wall boxes; 25-27 are the handle
+    hull = mug.solid_hull(parts)
+    assert len(hull.primitives) == 1 + 3 and not hull.hollow
+    cavity = np.array([mug.cavity_point])
+    assert mug.signed_distance(cavity)[0] > 0 and hull.signed_distance(cavity)[0] < 0
+    np.testing.assert_allclose(hull.bounding_box()[0], mug.bounding_box()[0], atol=1e-9)
+    assert cup.vessel_parts() == tuple(range(len(cup.primitives)))
+    with pytest.raises(ValueError, match="not hollow"):
+        get_object("orange").vessel_parts()
