@@ -99,7 +99,7 @@ def test_repair_lowers_the_objective_and_respects_limits():
 
 def test_refine_physical_makes_unstable_frames_hold_and_keeps_the_rest():
     robot = load_reference("place_orange", "allegro", "gt_no_c2")
-    cfg = PhysicalConfig(keyframe_stride=20)
+    cfg = PhysicalConfig(keyframe_stride=20, rigid_holds=False)  # the repairs alone
     out = refine_physical(robot, cfg)
     q = out.quality["physical"]
     assert q["stable_fraction_before"] < 0.5 < 0.9 < q["stable_fraction_after"]
@@ -115,6 +115,47 @@ def test_refine_physical_makes_unstable_frames_hold_and_keeps_the_rest():
     np.testing.assert_allclose(out.control_qpos - out.qpos, robot.control_qpos - robot.qpos,
                                atol=1e-9)  # the squeeze offset is kept
     assert out.history[-1]["stage"] == "refine_physical"
+
+
+def _wrist_in_object(robot, k):
+    from v2p_envs.refine.hold import _matrix
+    from v2p_envs.sim.floating_base import wrist_pose_from_qpos
+
+    return np.array([(np.linalg.inv(_matrix(o[:3], o[3:])) @ _matrix(*wrist_pose_from_qpos(q[:6])))
+                     [:3, 3] for o, q in zip(robot.object_pose[:, k], robot.qpos, strict=True)])
+
+
+def test_rigid_holds_fix_the_wrist_in_the_object_frame_over_each_contact_run(orange_arti):
+    """A wrist that wanders 15 mm relative to the object over the hold gets one object-frame
+    pose there, blended in over the frames beside the run; far frames and fingers are kept; a
+    GT hold moves by < 5 mm (the run starts at 1 cm, while the hand still approaches)."""
+    from v2p_envs.refine.hold import rigid_holds
+
+    robot = orange_arti
+    k = list(robot.object_names).index(get_task(robot.task).manipulated.name)
+    frames = contact_frames(robot)
+    same, info = rigid_holds(robot, k, frames)
+    assert info["max_wrist_change_m"] < 0.005
+    wander = robot.qpos.copy()
+    t = np.arange(robot.n_frames)
+    wander[:, 0] += 0.015 * np.sin(np.pi * (t - frames[0]) / (frames[-1] - frames[0])) * (
+        (t >= frames[0]) & (t <= frames[-1]))
+    moved = robot.replace(qpos=wander, target_qpos=wander + robot.control_qpos - robot.qpos)
+    out, info = rigid_holds(moved, k, frames, blend_frames=8)
+    rel = _wrist_in_object(out, k)
+    runs = info["runs"]
+    assert runs and all(b - a >= 5 for a, b in runs)
+    for a, b in runs:
+        assert np.ptp(rel[a:b], axis=0).max() < 1e-6
+    far = np.ones(robot.n_frames, bool)
+    for a, b in runs:
+        far[max(0, a - 8):b + 8] = False
+    np.testing.assert_allclose(out.qpos[far], moved.qpos[far], atol=1e-12)
+    np.testing.assert_allclose(out.qpos[:, 6:], moved.qpos[:, 6:], atol=0)
+    np.testing.assert_allclose(out.control_qpos - out.qpos, moved.control_qpos - moved.qpos,
+                               atol=1e-9)
+    step = np.linalg.norm(np.diff(out.qpos[:, :3], axis=0), axis=1).max()
+    assert step < np.linalg.norm(np.diff(moved.qpos[:, :3], axis=0), axis=1).max() + 0.003
 
 
 def test_energy_gradient_matches_finite_differences():

@@ -1,6 +1,10 @@
 """C2 physical refinement of a RobotDemo: validate every contact frame, repair the unstable ones.
 
-0. Table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
+0. Rigid holds (ours, :mod:`.hold`): over each run of contact frames the wrist keeps one pose
+   in the object's frame (an estimate's hand wanders 1-3 cm relative to the object over a hold,
+   which no robot grasp can follow); a GT hold moves by a few mm at most, in the run's first
+   frames (the run starts with two tips within 1 cm, while the hand still approaches).
+   Table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
    is lifted clear with the smallest change (retargeting does not see the table).
 1. :func:`~.stability.validate` the contact frames (hold the frame's PD targets under gravity).
 2. Unstable frames come in runs (a grasp that cannot hold fails for its whole hold). In each run,
@@ -49,6 +53,11 @@ class PhysicalConfig:
     blend_frames: int = 3
     seat_iterations: int = 0  # seat compensation: off by default (module docstring, step 4)
     seat_filter: int = 5
+    seat_scope: str = "unstable"  # or "all": every contact frame seating > seat_min_m away
+    seat_min_m: float = 0.004
+    seat_blend_frames: int = 3
+    rigid_holds: bool = True  # the wrist rigid in the object frame over contact runs (hold.py)
+    hold_blend_frames: int = 8
     clear_table: bool = True
     min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
     table_margin_m: float = 0.001
@@ -115,9 +124,16 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     t0 = time.perf_counter()
     core = _core(robot)
     sims: dict = {}  # stability results by frame state: only changed frames are re-simulated
-    before = validate(robot, cfg.stability, core=core, cache=sims)
     task = get_task(robot.task)
     k_obj = list(robot.object_names).index(task.manipulated.name)
+    hold_info = None
+    if cfg.rigid_holds:
+        from .hold import rigid_holds
+        from .stability import contact_frames
+
+        robot, hold_info = rigid_holds(robot, k_obj, contact_frames(robot, cfg.stability, core),
+                                       cfg.hold_blend_frames)
+    before = validate(robot, cfg.stability, core=core, cache=sims)
     hand = load_hand(robot.hand, side=robot.side)
     obj_def = get_object(task.manipulated.object_name)
     original = robot
@@ -210,13 +226,17 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         after = validate(refined, cfg.stability, frames=before.contact_frames, core=core,
                          cache=sims)
     seat_rounds = 0
-    for _ in range(cfg.seat_iterations if len(repairs) else 0):
-        if after.stable.all():
+    for _ in range(cfg.seat_iterations if (len(repairs) or cfg.seat_scope == "all") else 0):
+        if cfg.seat_scope == "unstable" and after.stable.all():
             break
         trial = _seat_compensated(refined, after, k_obj, cfg)
         trial_report = validate(trial, cfg.stability, frames=before.contact_frames, core=core,
                                 cache=sims)
-        if trial_report.stable_fraction <= after.stable_fraction:
+        if cfg.seat_scope == "unstable":
+            if trial_report.stable_fraction <= after.stable_fraction:
+                break
+        elif (trial_report.stable_fraction < after.stable_fraction
+              or np.median(trial_report.seat_pos_m) >= np.median(after.seat_pos_m)):
             break
         refined, after, seat_rounds = trial, trial_report, seat_rounds + 1
     if cfg.clear_table and len(repairs):  # the repairs do not see the table: clear it again
@@ -248,6 +268,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         "time_s": elapsed,
     }
     history = {"config": asdict(cfg), "repairs": repairs, "table_frames": table_frames,
+               "rigid_holds": hold_info,
                "unstable_before": before.unstable_frames.tolist(),
                "unstable_after": after.unstable_frames.tolist()}
     quality["max_table_penetration_after_m"] = _max_table_depth(refined, gm_table)
@@ -326,7 +347,7 @@ def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
     its reference pose (step 4 of the module docstring); smoothed and ramped like the repairs."""
     from scipy.ndimage import median_filter
 
-    bad = ~report.stable
+    bad = ~report.stable if cfg.seat_scope == "unstable" else report.seat_pos_m > cfg.seat_min_m
     frames = report.contact_frames[bad]
     unstable = set(frames.tolist())
     deltas = np.zeros((len(frames), 6))
@@ -342,10 +363,9 @@ def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
         sel = np.isin(frames, run)
         dr = median_filter(deltas[sel], size=(min(cfg.seat_filter, int(sel.sum())), 1),
                            mode="nearest")
-        ramp = [(run[0] - s, dr[0], 1 - s / (cfg.blend_frames + 1))
-                for s in range(1, cfg.blend_frames + 1)]
-        ramp += [(run[-1] + s, dr[-1], 1 - s / (cfg.blend_frames + 1))
-                 for s in range(1, cfg.blend_frames + 1)]
+        nb = cfg.seat_blend_frames
+        ramp = [(run[0] - s, dr[0], 1 - s / (nb + 1)) for s in range(1, nb + 1)]
+        ramp += [(run[-1] + s, dr[-1], 1 - s / (nb + 1)) for s in range(1, nb + 1)]
         for f, delta, w in [*zip(run, dr, np.ones(len(run)), strict=True), *ramp]:
             if not 0 <= f < n_t or (w < 1 and f in unstable):
                 continue  # a ramp never overwrites another run's full correction

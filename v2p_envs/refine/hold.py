@@ -1,0 +1,82 @@
+"""Rigid holds (ours, C2's first step): the wrist keeps one pose in the object's frame over each
+run of contact frames.
+
+**Why.** A hand that holds an object is rigid in the object's frame: in the ground truth of all
+eight tasks the wrist moves 0.0 mm there over every hold. An estimate is not: the object
+tracker's slow drift (5 mm, 0.02 rad, a 2 s time constant in the error model) against the
+hand's own error makes the refined wrist wander 13-28 mm in the object frame over a hold, in
+steps of up to 4-16 mm, which per-frame filtering cannot remove. A robot hand that holds the
+object firmly drags it along that wander, away from the reference object's track (the
+zero-residual replays lost the object within the first 40 frames of the lift), or lets it slip.
+So each contact run takes one wrist pose in the object frame (median position, mean
+orientation of the run), blended in and out over ``blend_frames`` frames beside the run; the
+finger joints and the PD targets' squeeze offsets are kept. Over the whole run, not only while
+the object is carried: the estimate's wrist still moves relative to the resting object while
+the fingers close, and pushes it (replayed frames, XHand + Arti-MANO on the eight tasks: 1182
+of the estimate-chain references as shipped, 1218 rigid while carried, 1460 rigid over the
+run).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..demo import RobotDemo
+from ..sim.floating_base import wrist_pose_from_qpos, wrist_qpos_from_pose
+
+
+def _matrix(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(np.asarray(quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
+    m[:3, 3] = pos
+    return m
+
+
+def _runs(frames: np.ndarray) -> list[np.ndarray]:
+    if len(frames) == 0:
+        return []
+    return np.split(frames, np.flatnonzero(np.diff(frames) > 1) + 1)
+
+
+def rigid_holds(robot: RobotDemo, k_obj: int, frames: np.ndarray, blend_frames: int = 8,
+                min_frames: int = 5) -> tuple[RobotDemo, dict]:
+    """``robot`` with the wrist rigid in the object frame over each run of ``frames`` (contact
+    frames) of at least ``min_frames``; returns it and a summary (runs, largest wrist change)."""
+    n = robot.n_frames
+    obj = [_matrix(p[:3], p[3:]) for p in robot.object_pose[:, k_obj]]
+    wrist = [_matrix(*wrist_pose_from_qpos(q[:6])) for q in robot.qpos]
+    rel = [np.linalg.inv(o) @ w for o, w in zip(obj, wrist, strict=True)]
+    target = {}  # frame -> (new world wrist matrix, weight)
+    runs = [r for r in _runs(np.asarray(frames, int)) if len(r) >= min_frames]
+    for run in runs:
+        pos = np.median([rel[f][:3, 3] for f in run], axis=0)
+        rot = Rotation.from_matrix([rel[f][:3, :3] for f in run]).mean().as_matrix()
+        fixed = np.eye(4)
+        fixed[:3, :3], fixed[:3, 3] = rot, pos
+        for f in run:
+            target[f] = (fixed, 1.0)
+        for side, edge in ((-1, run[0]), (1, run[-1])):
+            for step in range(1, blend_frames + 1):
+                f = edge + side * step
+                w = 1.0 - step / (blend_frames + 1)
+                if 0 <= f < n and target.get(f, (None, 0.0))[1] < w:
+                    target[f] = (fixed, w)
+    qpos, moved = robot.qpos.copy(), 0.0
+    for f, (fixed, w) in target.items():
+        # blend the relative pose: translation linearly, rotation along the geodesic
+        p = (1 - w) * rel[f][:3, 3] + w * fixed[:3, 3]
+        r0 = Rotation.from_matrix(rel[f][:3, :3])
+        step = Rotation.from_matrix(fixed[:3, :3]) * r0.inv()
+        r = Rotation.from_rotvec(w * step.as_rotvec()) * r0
+        new = np.eye(4)
+        new[:3, :3], new[:3, 3] = r.as_matrix(), p
+        world = obj[f] @ new
+        quat = Rotation.from_matrix(world[:3, :3]).as_quat()[[3, 0, 1, 2]]
+        q6 = wrist_qpos_from_pose(world[:3, 3], quat)
+        q6[3:] += 2 * np.pi * np.round((robot.qpos[f, 3:6] - q6[3:]) / (2 * np.pi))
+        moved = max(moved, float(np.linalg.norm(world[:3, 3] - wrist[f][:3, 3])))
+        qpos[f, :6] = q6
+    out = robot.replace(qpos=qpos, target_qpos=qpos + (robot.control_qpos - robot.qpos))
+    return out, {"runs": [[int(r[0]), int(r[-1]) + 1] for r in runs],
+                 "max_wrist_change_m": moved, "blend_frames": blend_frames}
