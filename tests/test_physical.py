@@ -128,14 +128,14 @@ def _wrist_in_object(robot, k):
 def test_rigid_holds_fix_the_wrist_in_the_object_frame_over_each_contact_run(orange_arti):
     """A wrist that wanders 15 mm relative to the object over the hold gets one object-frame
     pose there, blended in over the frames beside the run; far frames and fingers are kept; a
-    GT hold moves by < 5 mm (the run starts at 1 cm, while the hand still approaches)."""
+    GT hold, rigid already, is left alone."""
     from v2p_envs.refine.hold import rigid_holds
 
     robot = orange_arti
     k = list(robot.object_names).index(get_task(robot.task).manipulated.name)
     frames = contact_frames(robot)
     same, info = rigid_holds(robot, k, frames)
-    assert info["max_wrist_change_m"] < 0.005
+    assert info["max_wrist_change_m"] < 0.005 and info["rigid_already"] and not info["runs"]
     wander = robot.qpos.copy()
     t = np.arange(robot.n_frames)
     wander[:, 0] += 0.015 * np.sin(np.pi * (t - frames[0]) / (frames[-1] - frames[0])) * (

@@ -10,7 +10,8 @@ object firmly drags it along that wander, away from the reference object's track
 zero-residual replays lost the object within the first 40 frames of the lift), or lets it slip.
 So each contact run takes one wrist pose in the object frame (median position, mean
 orientation of the run), blended in and out over ``blend_frames`` frames beside the run; the
-finger joints and the PD targets' squeeze offsets are kept. Over the whole run, not only while
+finger joints and the PD targets' squeeze offsets are kept; a run that is rigid already (a
+ground-truth hold) is left alone. Over the whole run, not only while
 the object is carried: the estimate's wrist still moves relative to the resting object while
 the fingers close, and pushes it (replayed frames, XHand + Arti-MANO on the eight tasks: 1182
 of the estimate-chain references as shipped, 1218 rigid while carried, 1460 rigid over the
@@ -40,17 +41,24 @@ def _runs(frames: np.ndarray) -> list[np.ndarray]:
 
 
 def rigid_holds(robot: RobotDemo, k_obj: int, frames: np.ndarray, blend_frames: int = 8,
-                min_frames: int = 5) -> tuple[RobotDemo, dict]:
+                min_frames: int = 5, rigid_m: float = 0.003) -> tuple[RobotDemo, dict]:
     """``robot`` with the wrist rigid in the object frame over each run of ``frames`` (contact
-    frames) of at least ``min_frames``; returns it and a summary (runs, largest wrist change)."""
+    frames) of at least ``min_frames``; returns it and a summary (runs, largest wrist change).
+    A run that is rigid already (90 % of its frames within ``rigid_m`` of the median pose:
+    a ground-truth hold, whose only moving frames are the first, the hand still approaching)
+    is left as it is."""
     n = robot.n_frames
     obj = [_matrix(p[:3], p[3:]) for p in robot.object_pose[:, k_obj]]
     wrist = [_matrix(*wrist_pose_from_qpos(q[:6])) for q in robot.qpos]
     rel = [np.linalg.inv(o) @ w for o, w in zip(obj, wrist, strict=True)]
     target = {}  # frame -> (new world wrist matrix, weight)
-    runs = [r for r in _runs(np.asarray(frames, int)) if len(r) >= min_frames]
+    runs, kept = [r for r in _runs(np.asarray(frames, int)) if len(r) >= min_frames], []
     for run in runs:
         pos = np.median([rel[f][:3, 3] for f in run], axis=0)
+        off = np.linalg.norm([rel[f][:3, 3] - pos for f in run], axis=1)
+        if np.quantile(off, 0.9) <= rigid_m:
+            kept.append([int(run[0]), int(run[-1]) + 1])
+            continue
         rot = Rotation.from_matrix([rel[f][:3, :3] for f in run]).mean().as_matrix()
         fixed = np.eye(4)
         fixed[:3, :3], fixed[:3, 3] = rot, pos
@@ -78,5 +86,6 @@ def rigid_holds(robot: RobotDemo, k_obj: int, frames: np.ndarray, blend_frames: 
         moved = max(moved, float(np.linalg.norm(world[:3, 3] - wrist[f][:3, 3])))
         qpos[f, :6] = q6
     out = robot.replace(qpos=qpos, target_qpos=qpos + (robot.control_qpos - robot.qpos))
-    return out, {"runs": [[int(r[0]), int(r[-1]) + 1] for r in runs],
+    done = [[int(r[0]), int(r[-1]) + 1] for r in runs]
+    return out, {"runs": [r for r in done if r not in kept], "rigid_already": kept,
                  "max_wrist_change_m": moved, "blend_frames": blend_frames}

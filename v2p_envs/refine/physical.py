@@ -2,8 +2,7 @@
 
 0. Rigid holds (ours, :mod:`.hold`): over each run of contact frames the wrist keeps one pose
    in the object's frame (an estimate's hand wanders 1-3 cm relative to the object over a hold,
-   which no robot grasp can follow); a GT hold moves by a few mm at most, in the run's first
-   frames (the run starts with two tips within 1 cm, while the hand still approaches).
+   which no robot grasp can follow); a hold that is rigid already (a GT one) is left alone.
    Table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
    is lifted clear with the smallest change (retargeting does not see the table).
 1. :func:`~.stability.validate` the contact frames (hold the frame's PD targets under gravity).
