@@ -399,6 +399,12 @@ def test_fixed_objects_are_placed_where_the_reference_has_them():
     env = gym.make("V2P/PourMug-XHand-v0", reference=moved)
     model = env.unwrapped.core.model
     np.testing.assert_allclose(model.body_pos[model.body("glass").id], pose[0, k, :3])
-    default = gym.make("V2P/PourMug-XHand-v0").unwrapped.core.model  # the task layout
-    glass = default.body_pos[default.body("glass").id]
-    np.testing.assert_allclose(glass, ref.object_pose[0, k, :3], atol=1e-9)
+    gt = gym.make("V2P/PourMug-XHand-v0", reference="gt").unwrapped.core.model  # task layout
+    np.testing.assert_allclose(gt.body_pos[gt.body("glass").id], ref.object_pose[0, k, :3],
+                               atol=1e-9)
+    # the default reference is the paper's chain on the estimate, with the estimate's layout
+    full = load_reference("pour_mug", "xhand")
+    assert full.history[-1]["variant"] == "full"
+    default = gym.make("V2P/PourMug-XHand-v0").unwrapped.core.model
+    np.testing.assert_allclose(default.body_pos[default.body("glass").id],
+                               full.object_pose[0, k, :3], atol=1e-9)

@@ -416,7 +416,7 @@ def test_cli_refine_physical_writes_a_c2_reference(tmp_path) -> None:
     from v2p_envs.references import reference_path
 
     (tmp_path / "place_orange").mkdir()
-    shutil.copy(reference_path("place_orange", "arti_mano"), tmp_path / "place_orange")
+    shutil.copy(reference_path("place_orange", "arti_mano", "gt"), tmp_path / "place_orange")
     assert main(["refine", "--stage", "physical", "--task", "place_orange", "--hand",
                  "arti_mano", "--from", str(tmp_path)]) == 0
     out = RobotDemo.load(tmp_path / "place_orange" / "arti_mano_gt_c2.npz")

@@ -108,8 +108,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default="all", help="task key or 'all'")
     p.add_argument("--hand", default="all", help="hand key or 'all'")
     p.add_argument("--variant", default="gt",
-                   help="gt (default: GT -> retarget -> C2, what the environments load) | "
-                        "gt_no_c2 | full | no_c1 | no_c2 | raw, or paper (full, gt, gt_no_c2 for "
+                   help="gt (default: GT -> retarget -> C2) | "
+                        "gt_no_c2 | full (what the environments load) | no_c1 | no_c2 | raw, "
+                        "or paper (full, gt, gt_no_c2 for "
                         "every pair and the ablations for XHand)")
     p.add_argument("-o", "--output", default=None, help="trajectories root (default: shipped)")
     p.add_argument("--force", action="store_true", help="rebuild up-to-date references too")
@@ -120,7 +121,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=1,
                    help="episodes per id (deterministic without --randomize)")
     p.add_argument("--randomize", action="store_true", help="domain randomisation on")
-    p.add_argument("--reference", default="gt", help="reference variant or .npz path")
+    p.add_argument("--reference", default="full",
+                   help="reference variant (default full: the paper's chain) or .npz path")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--video", default=None, help="mp4 of the first episode (single id)")
     p.add_argument("--out", default=None, help="write OUT.md, OUT.csv, OUT.json")

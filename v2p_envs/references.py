@@ -2,10 +2,11 @@
 
 A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
 
-* ``<hand>.npz`` (variant ``full``): the paper's chain on the monocular estimate: human_raw ->
-  C1 (object-track consolidation, then the geometric refinement) -> retarget -> C2 (squeeze
-  phase + stability repair);
-* ``<hand>_gt.npz`` (``gt``, what the environments load by default): the ground-truth human demo
+* ``<hand>.npz`` (variant ``full``, what the environments load by default,
+  :data:`DEFAULT_VARIANT`): the paper's chain on the monocular estimate: human_raw -> C1
+  (object-track consolidation, then the geometric refinement) -> retarget -> C2 (rigid holds,
+  squeeze phase, stability repair);
+* ``<hand>_gt.npz`` (``gt``): the ground-truth human demo
   retargeted, with the squeeze phase and C2 (table clearance + stability repair);
   ``<hand>_gt_no_c2.npz`` (``gt_no_c2``): the same without C2 (its ablation);
 * ablations (the paper's, on XHand): ``<hand>_no_c1.npz`` (raw -> retarget -> C2),
@@ -29,6 +30,8 @@ from .paths import data_dir
 from .tasks import get_task
 
 VARIANTS = ("full", "gt", "gt_no_c2", "no_c1", "no_c2", "raw")
+# the environments' reference: the paper's chain, video estimate -> C1 -> retarget -> C2
+DEFAULT_VARIANT = "full"
 _USES = {"full": (True, True), "no_c1": (False, True), "no_c2": (True, False),
          "raw": (False, False)}  # variant -> (C1, C2) on the estimate
 # Squeeze depth per hand (the paper's per-hand squeeze phase). One value for all five hands for
@@ -55,14 +58,15 @@ def hand_key(hand: str) -> str:
     raise UnknownHandError(f"unknown hand {hand!r}; known: {', '.join(HAND_NAMES)}")
 
 
-def reference_path(task: str, hand: str, variant: str = "gt", root: Path | None = None) -> Path:
+def reference_path(task: str, hand: str, variant: str = DEFAULT_VARIANT,
+                   root: Path | None = None) -> Path:
     """``<root>/<task>/<hand>[_<variant>].npz`` (root: the shipped trajectories folder)."""
     root = Path(root) if root is not None else data_dir("trajectories")
     suffix = "" if variant == "full" else f"_{variant}"
     return root / get_task(task).name / f"{hand_key(hand)}{suffix}.npz"
 
 
-def load_reference(task: str, hand: str, variant: str = "gt", root: Path | None = None
+def load_reference(task: str, hand: str, variant: str = DEFAULT_VARIANT, root: Path | None = None
                    ) -> RobotDemo:
     """Load a shipped reference; a missing file is a :class:`MissingReferenceError`."""
     path = reference_path(task, hand, variant, root)

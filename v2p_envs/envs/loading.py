@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from ..demo import RobotDemo
-from ..references import hand_key, load_reference
+from ..references import DEFAULT_VARIANT, hand_key, load_reference
 from ..tasks import TASK_NAMES, get_task
 
 
@@ -34,7 +34,8 @@ def _one(item: Any, task: str | None, hand: str) -> RobotDemo:
     return demo
 
 
-def resolve_references(task: str | None, hand: str, reference: Any = "gt") -> list[RobotDemo]:
+def resolve_references(task: str | None, hand: str, reference: Any = DEFAULT_VARIANT
+                       ) -> list[RobotDemo]:
     """``task`` given: one reference of that task. ``task=None`` (imitator stage): a variant name
     loads that variant of every task for ``hand``; a list gives the references explicitly."""
     hand = hand_key(hand)

@@ -37,6 +37,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..hands import load_hand
+from ..references import DEFAULT_VARIANT
 from ..tasks import get_task
 from .core import CoreConfig, TrackingCore
 from .loading import resolve_references
@@ -95,7 +96,8 @@ class TrackingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     def __init__(self, task: str | None = None, hand: str = "xhand", stage: str = "residual",
-                 reference: Any = "gt", eval_mode: bool = False, render_mode: str | None = None,
+                 reference: Any = DEFAULT_VARIANT, eval_mode: bool = False,
+                 render_mode: str | None = None,
                  render_size: tuple[int, int] = (320, 240), camera: str = "front",
                  config: CoreConfig | None = None, **options: Any) -> None:
         if render_mode not in (None, "rgb_array"):

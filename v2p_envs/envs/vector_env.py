@@ -18,6 +18,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..references import DEFAULT_VARIANT
 from .core import CoreConfig
 from .tracking_env import _info, make_core
 
@@ -30,7 +31,8 @@ class TrackingVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
 
     def __init__(self, num_envs: int, task: str | None = None, hand: str = "xhand",
-                 stage: str = "residual", reference: Any = "gt", eval_mode: bool = False,
+                 stage: str = "residual", reference: Any = DEFAULT_VARIANT,
+                 eval_mode: bool = False,
                  action_mode: str = "absolute", base: Any = "reference",
                  residual_scale: float = 0.1, config: CoreConfig | None = None,
                  **options: Any) -> None:
