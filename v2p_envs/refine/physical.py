@@ -3,7 +3,7 @@
 0. Rigid holds (ours, :mod:`.hold`): over each run of contact frames the wrist keeps one pose
    in the object's frame (an estimate's hand wanders 1-3 cm relative to the object over a hold,
    which no robot grasp can follow); a hold that is rigid already (a GT one) is left alone.
-   Table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
+   Then table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
    is lifted clear with the smallest change (retargeting does not see the table).
 1. :func:`~.stability.validate` the contact frames (hold the frame's PD targets under gravity).
 2. Unstable frames come in runs (a grasp that cannot hold fails for its whole hold). In each run,
@@ -52,9 +52,6 @@ class PhysicalConfig:
     blend_frames: int = 3
     seat_iterations: int = 0  # seat compensation: off by default (module docstring, step 4)
     seat_filter: int = 5
-    seat_scope: str = "unstable"  # or "all": every contact frame seating > seat_min_m away
-    seat_min_m: float = 0.004
-    seat_blend_frames: int = 3
     rigid_holds: bool = True  # the wrist rigid in the object frame over contact runs (hold.py)
     hold_blend_frames: int = 8
     clear_table: bool = True
@@ -225,17 +222,13 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         after = validate(refined, cfg.stability, frames=before.contact_frames, core=core,
                          cache=sims)
     seat_rounds = 0
-    for _ in range(cfg.seat_iterations if (len(repairs) or cfg.seat_scope == "all") else 0):
-        if cfg.seat_scope == "unstable" and after.stable.all():
+    for _ in range(cfg.seat_iterations if len(repairs) else 0):
+        if after.stable.all():
             break
         trial = _seat_compensated(refined, after, k_obj, cfg)
         trial_report = validate(trial, cfg.stability, frames=before.contact_frames, core=core,
                                 cache=sims)
-        if cfg.seat_scope == "unstable":
-            if trial_report.stable_fraction <= after.stable_fraction:
-                break
-        elif (trial_report.stable_fraction < after.stable_fraction
-              or np.median(trial_report.seat_pos_m) >= np.median(after.seat_pos_m)):
+        if trial_report.stable_fraction <= after.stable_fraction:
             break
         refined, after, seat_rounds = trial, trial_report, seat_rounds + 1
     if cfg.clear_table and len(repairs):  # the repairs do not see the table: clear it again
@@ -346,7 +339,7 @@ def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
     its reference pose (step 4 of the module docstring); smoothed and ramped like the repairs."""
     from scipy.ndimage import median_filter
 
-    bad = ~report.stable if cfg.seat_scope == "unstable" else report.seat_pos_m > cfg.seat_min_m
+    bad = ~report.stable
     frames = report.contact_frames[bad]
     unstable = set(frames.tolist())
     deltas = np.zeros((len(frames), 6))
@@ -362,9 +355,10 @@ def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
         sel = np.isin(frames, run)
         dr = median_filter(deltas[sel], size=(min(cfg.seat_filter, int(sel.sum())), 1),
                            mode="nearest")
-        nb = cfg.seat_blend_frames
-        ramp = [(run[0] - s, dr[0], 1 - s / (nb + 1)) for s in range(1, nb + 1)]
-        ramp += [(run[-1] + s, dr[-1], 1 - s / (nb + 1)) for s in range(1, nb + 1)]
+        ramp = [(run[0] - s, dr[0], 1 - s / (cfg.blend_frames + 1))
+                for s in range(1, cfg.blend_frames + 1)]
+        ramp += [(run[-1] + s, dr[-1], 1 - s / (cfg.blend_frames + 1))
+                 for s in range(1, cfg.blend_frames + 1)]
         for f, delta, w in [*zip(run, dr, np.ones(len(run)), strict=True), *ramp]:
             if not 0 <= f < n_t or (w < 1 and f in unstable):
                 continue  # a ramp never overwrites another run's full correction
