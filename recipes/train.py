@@ -84,7 +84,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="run folder (default out/runs/<env name>)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its model.zip and vecnormalize.pkl")
-    p.add_argument("--reference", default=None, help="reference variant or .npz (default gt)")
+    p.add_argument("--reference", default=None,
+                   help="reference variant or .npz (default: the env's, full)")
     p.add_argument("--residual-scale", type=float, default=None,
                    help="a = base + scale * residual (env default 0.1)")
     p.add_argument("--log-std-init", type=float, default=None,
