@@ -31,7 +31,8 @@ Constraints") and moves the *hand* onto the *object* (the object track is kept a
    band over the whole demo; otherwise (after ``global_starts_max`` starts, 1 by default:
    further starts were never accepted on the shipped demos) the stage is solved again with
    the scale held at the pre-alignment's (a hollow mug offered a second contact-consistent
-   placement 3.5 cm along the rays; on hammer and brush the held scale also did better).
+   placement 3.5 cm along the rays; on hammer and brush the held scale also did better),
+   starting from the rejected solve's offsets.
 3. **Local stage**: per contact frame, increments of the finger pose ``dtheta`` (15 x 3, +-0.1
    rad), root orientation ``dr`` and translation ``dt`` (search range 0.2 x the global bounds:
    +-0.02 rad, +-0.01 m), minimising ``sum_t L_c,t + w_sm L_s + w_reg |delta|^2`` (w_sm = w_reg
@@ -326,9 +327,11 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
             if best is None or (ok, -gs["loss_final"]) > (best[2], -best[1]["loss_final"]):
                 best = (xs, gs, ok)
         x, g1, ok = best
-        if not ok:  # the depth of the pre-alignment, offsets and the rest solved again
-            x, g1 = global_stage(model, state0s, idx, seed[idx], cfg, x_pre,
-                                 fixed_scale=float(x_pre[0]))
+        if not ok:  # the depth of the pre-alignment, offsets and the rest solved again,
+            # warm-started from the rejected solve's offsets and finger offset (measured on
+            # hammer: 110 -> 57 iterations, the same result to 0.1 mm of relative error)
+            x, g1 = global_stage(model, state0s, idx, seed[idx], cfg,
+                                 np.r_[x_pre[0], best[0][1:]], fixed_scale=float(x_pre[0]))
             g1["fallback"] = "no accepted global solve: scale held at the pre-alignment's"
             g1["pads_in_band"] = _pads_in_band(model, state0, x, cfg)
         g1["starts"] = tried
