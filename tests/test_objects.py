@@ -154,6 +154,15 @@ def test_fcl_analytic_and_trimesh_distances_agree(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", OBJECT_NAMES)
+def test_batched_signed_distance_is_the_min_over_primitives(name: str) -> None:
+    obj = get_object(name)
+    lo, hi = obj.bounding_box()
+    pts = np.random.default_rng(4).uniform(lo - 0.03, hi + 0.03, size=(2000, 3))
+    per_primitive = np.min([p.signed_distance(pts) for p in obj.primitives], axis=0)
+    np.testing.assert_array_equal(obj.signed_distance(pts), per_primitive)
+
+
+@pytest.mark.parametrize("name", OBJECT_NAMES)
 def test_surface_samples_on_surface_with_outward_normals(name: str) -> None:
     obj = get_object(name)
     points, normals = obj.sample_surface(500, np.random.default_rng(2))

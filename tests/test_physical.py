@@ -72,6 +72,36 @@ def _grasp_model(task: str = "place_orange", hand: str = "allegro"):
     return gm, robot, f
 
 
+def test_culled_fcl_distances_equal_the_full_primitive_loop():
+    import fcl
+
+    robot = load_reference("pour_mug", "xhand", "gt_no_c2")  # a mug: 28 primitives
+    spec = get_task("pour_mug")
+    k = list(robot.object_names).index(spec.manipulated.name)
+    f = _lifted_frame(robot)
+    gm = GraspModel(load_hand("xhand"), get_object(spec.manipulated.object_name),
+                    robot.object_pose[f, k], ForceClosureConfig())
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(4):
+        n_joint = robot.qpos.shape[1] - 3
+        x = robot.qpos[f] + np.r_[rng.normal(0, 0.01, 3), rng.normal(0, 0.05, n_joint)]
+        gm.set_qpos(x)
+        for j, g in enumerate(gm.geoms):
+            tf = fcl.Transform(gm.data.geom_xmat[g].reshape(3, 3), gm.data.geom_xpos[g])
+            gm.shapes[j].setTransform(tf)
+            values = []
+            for prim in gm.obj_prims:  # every primitive, collision first: the reference loop
+                res = fcl.CollisionResult()
+                if fcl.collide(gm.shapes[j], prim, gm._creq, res) and res.contacts:
+                    values.append(-res.contacts[0].penetration_depth)
+                else:
+                    values.append(fcl.distance(gm.shapes[j], prim, gm._dreq, fcl.DistanceResult()))
+            assert gm._distance(j)[0] == pytest.approx(min(values), abs=1e-12)
+            checked += min(values) < 0.02
+    assert checked > 10  # links near the mug, penetrating or close, were compared
+
+
 def test_grasp_energy_is_zero_for_an_enveloping_grasp_and_high_for_one_sided_contacts():
     gm, *_ = _grasp_model()
     radius = float(get_object("orange").bounding_box()[1][0])

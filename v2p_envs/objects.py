@@ -284,7 +284,41 @@ class ObjectDef:
         inside. Analytic min over the primitives: exact outside; inside, the magnitude is the
         depth in the deepest-containing primitive (a lower bound of the depth in the union)."""
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        return np.min([p.signed_distance(pts) for p in self.primitives], axis=0)
+        best = None
+        for kind, rot, pos, s in self._sdf_groups:  # the primitives of a kind at once
+            # components as (P, n) arrays: numpy reductions over a last axis of 2-3 are slow
+            x, y, z = np.moveaxis(np.matmul(pts[None] - pos[:, None], rot), -1, 0)
+            if kind in ("sphere", "capsule"):
+                if kind == "capsule":
+                    z = z - np.clip(z, -s[:, 1:2], s[:, 1:2])
+                d = np.sqrt(x * x + y * y + z * z) - s[:, :1]
+            else:
+                if kind == "box":
+                    q = (np.abs(x) - s[:, :1], np.abs(y) - s[:, 1:2], np.abs(z) - s[:, 2:3])
+                else:
+                    q = (np.sqrt(x * x + y * y) - s[:, :1], np.abs(z) - s[:, 1:2])
+                out = [np.maximum(c, 0.0) for c in q]
+                top = q[0]
+                for c in q[1:]:
+                    top = np.maximum(top, c)
+                d = np.sqrt(sum(c * c for c in out)) + np.minimum(top, 0.0)
+            d = d.min(0)
+            best = d if best is None else np.minimum(best, d)
+        return best
+
+    @functools.cached_property
+    def _sdf_groups(self) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+        """(kind, rotations (P, 3, 3), centres (P, 3), sizes (P, k)) per primitive kind: the
+        batched form of :meth:`Primitive.signed_distance` (measured: C2's contact normals
+        spent 8 of 64 s rebuilding each primitive's rotation per query)."""
+        out = []
+        for kind in ("box", "cylinder", "capsule", "sphere"):
+            ps = [p for p in self.primitives if p.kind == kind]
+            if ps:
+                out.append((kind, np.stack([_quat_to_mat(np.array(p.quat)) for p in ps]),
+                            np.array([p.pos for p in ps], dtype=float),
+                            np.array([p.size for p in ps], dtype=float)))
+        return out
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Distance (n,), metres, from object-frame points (n,3) to the solid; 0 inside."""

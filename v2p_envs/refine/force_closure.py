@@ -94,6 +94,24 @@ def _fcl_shape(model: mujoco.MjModel, g: int):
     return None  # meshes/planes: not used as hand contact links here
 
 
+_MJ_KIND = {"sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+            "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "box": mujoco.mjtGeom.mjGEOM_BOX}
+
+
+def _bounding_radius(kind: int, size: np.ndarray) -> float:
+    """Radius of a sphere about the geom's centre that contains it (MuJoCo sizes)."""
+    s = np.asarray(size, float)
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return float(s[0])
+    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return float(s[0] + s[1])
+    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return float(np.hypot(s[0], s[1]))
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        return float(np.linalg.norm(s[:3]))
+    return float(s[:3].max())  # ellipsoid
+
+
 class GraspModel:
     """The hand alone (floating wrist + joints) with FCL shapes for its collision geoms, and the
     task object with FCL primitives, at a fixed object pose."""
@@ -120,6 +138,11 @@ class GraspModel:
             if shape is not None:
                 self.geoms.append(g)
                 self.shapes.append(fcl.CollisionObject(shape, fcl.Transform()))
+        self.geom_radii = np.array([_bounding_radius(self.model.geom_type[g],
+                                                     self.model.geom_size[g])
+                                    for g in self.geoms])
+        self.prim_radii = np.array([_bounding_radius(_MJ_KIND[p.kind], np.r_[p.size, 0, 0])
+                                    for p in object_def.primitives])
         self.set_object_pose(object_pose)
         rng = np.random.default_rng(cfg.seed)
         f = rng.normal(size=(cfg.n_wrenches, 3))
@@ -146,6 +169,7 @@ class GraspModel:
         self.obj_rot = np.asarray(quat_to_matrix(object_pose[3:]))
         self.obj_pos = np.asarray(object_pose[:3], float)
         self.obj_prims = self.obj.fcl_objects((self.obj_pos, object_pose[3:]))
+        self.prim_centres = np.array([np.asarray(p.getTranslation()) for p in self.obj_prims])
         self.com = self.obj_pos + self.obj_rot @ np.asarray(self.obj.center_of_mass())
 
     # ------------------------------------------------------------------ geometry
@@ -163,13 +187,22 @@ class GraspModel:
         obj.setTransform(fcl.Transform(self.data.geom_xmat[g].reshape(3, 3),
                                        self.data.geom_xpos[g]))
         best, point = np.inf, self.data.geom_xpos[g].copy()
-        for prim in self.obj_prims:
-            res = fcl.CollisionResult()
-            if fcl.collide(obj, prim, self._creq, res) and res.contacts:
-                c = res.contacts[0]
-                if -c.penetration_depth < best:
-                    best, point = -float(c.penetration_depth), np.asarray(c.pos, float)
-                continue
+        # primitives nearest first by their bounding spheres; one whose sphere bound is not
+        # below the best so far can neither touch nor be nearer (measured: a mug's 28
+        # primitives made the FCL loop a third of C2's time)
+        bound = (np.linalg.norm(self.prim_centres - point, axis=1) - self.prim_radii
+                 - self.geom_radii[k])
+        for i in np.argsort(bound, kind="stable"):
+            if bound[i] >= best:
+                break
+            prim = self.obj_prims[i]
+            if bound[i] <= 0.0:  # bounding spheres apart: no contact to test for
+                res = fcl.CollisionResult()
+                if fcl.collide(obj, prim, self._creq, res) and res.contacts:
+                    c = res.contacts[0]
+                    if -c.penetration_depth < best:
+                        best, point = -float(c.penetration_depth), np.asarray(c.pos, float)
+                    continue
             dres = fcl.DistanceResult()
             dist = fcl.distance(obj, prim, self._dreq, dres)
             if dist < best:
