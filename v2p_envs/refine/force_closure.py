@@ -186,27 +186,29 @@ class GraspModel:
         obj = self.shapes[k]
         obj.setTransform(fcl.Transform(self.data.geom_xmat[g].reshape(3, 3),
                                        self.data.geom_xpos[g]))
-        best, point = np.inf, self.data.geom_xpos[g].copy()
+        best, point, best_i = np.inf, self.data.geom_xpos[g].copy(), -1
         # primitives nearest first by their bounding spheres; one whose sphere bound is not
         # below the best so far can neither touch nor be nearer (measured: a mug's 28
-        # primitives made the FCL loop a third of C2's time)
+        # primitives made the FCL loop a third of C2's time). Ties go to the lower primitive
+        # index, as in a loop over all of them (a cup's wall segments meet at equal distances)
         bound = (np.linalg.norm(self.prim_centres - point, axis=1) - self.prim_radii
                  - self.geom_radii[k])
         for i in np.argsort(bound, kind="stable"):
-            if bound[i] >= best:
+            if bound[i] > best:
                 break
             prim = self.obj_prims[i]
             if bound[i] <= 0.0:  # bounding spheres apart: no contact to test for
                 res = fcl.CollisionResult()
                 if fcl.collide(obj, prim, self._creq, res) and res.contacts:
                     c = res.contacts[0]
-                    if -c.penetration_depth < best:
-                        best, point = -float(c.penetration_depth), np.asarray(c.pos, float)
+                    value = -float(c.penetration_depth)
+                    if value < best or (value == best and i < best_i):
+                        best, point, best_i = value, np.asarray(c.pos, float), i
                     continue
             dres = fcl.DistanceResult()
-            dist = fcl.distance(obj, prim, self._dreq, dres)
-            if dist < best:
-                best, point = float(dist), np.asarray(dres.nearest_points[0], float)
+            dist = float(fcl.distance(obj, prim, self._dreq, dres))
+            if dist < best or (dist == best and i < best_i):
+                best, point, best_i = dist, np.asarray(dres.nearest_points[0], float), i
         return best, point
 
     def normals(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
