@@ -188,6 +188,35 @@ def test_rigid_holds_fix_the_wrist_in_the_object_frame_over_each_contact_run(ora
     assert step < np.linalg.norm(np.diff(moved.qpos[:, :3], axis=0), axis=1).max() + 0.003
 
 
+def test_squeeze_adaptation_gives_an_overpressed_hold_back_its_grip():
+    import dataclasses
+
+    from v2p_envs.refine.physical import _adapt_squeeze
+    from v2p_envs.refine.stability import _core
+
+    robot = load_reference("stack_blocks", "arti_mano", "gt")  # every contact frame holds
+    cfg = PhysicalConfig()
+    core, cache = _core(robot), {}
+    over = robot.replace(target_qpos=robot.qpos + 3.0 * (robot.control_qpos - robot.qpos))
+    report = validate(over, cfg.stability, core=core, cache=cache)
+    assert report.stable_fraction < 0.5  # three times the squeeze pushes the block out
+    out, after, info = _adapt_squeeze(over, report, cfg, core, cache)
+    (hold,) = [h for h in info if h["scale"] < 1.0]
+    assert hold["scale"] == pytest.approx(1 / 3)  # 2/3 was tried first and did not hold
+    assert after.stable_fraction >= 0.95 and hold["held_after"] >= 0.95 * hold["of"]
+    np.testing.assert_array_equal(out.qpos, over.qpos)  # poses untouched, only the targets
+    a, b = hold["frames"]
+    np.testing.assert_allclose(out.control_qpos[a:b + 1], robot.control_qpos[a:b + 1],
+                               atol=1e-12)  # inside the hold: the original squeeze again
+    far = np.ones(robot.n_frames, bool)
+    far[max(a - cfg.blend_frames, 0):b + cfg.blend_frames + 1] = False
+    np.testing.assert_array_equal(out.control_qpos[far], over.control_qpos[far])
+    # a scale that fixes only part of a hold is not taken (it would trade grip for the check)
+    strict = dataclasses.replace(cfg, squeeze_min_held=1.01)
+    same, _, info = _adapt_squeeze(over, report, strict, core, cache)
+    assert same is over and all(h["scale"] == 1.0 for h in info)
+
+
 def test_energy_gradient_matches_finite_differences():
     gm, robot, f = _grasp_model()
     d, p, n = gm.contacts(robot.qpos[f], list(range(len(gm.geoms))))

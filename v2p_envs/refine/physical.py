@@ -22,7 +22,13 @@
    the stable fraction. Off by default: on HoldMicrophone-Inspire it raised the stable frames
    from 2% to 66% (seat offset median 24 -> 7 mm), but the zero-residual replay got shorter
    (111 -> 50 steps: the shifted wrist meets the object during the closure on the table).
-5. The frames are validated again; both reports go into ``quality["physical"]``.
+5. Squeeze adaptation (ours): a hold that still fails is tried with 2/3 and then 1/3 of its
+   squeeze offset (ramped back to the full squeeze at its ends), and keeps the first that makes
+   >= 95% of its frames hold. On the estimate chain the 15 mm squeeze is the grip the GT replays
+   were tuned with, pressing fingers that the estimate already put a centimetre into the object
+   (HoldMicrophone-XHand: the middle finger 10-13 mm deeper than a GT grasp): the object seats
+   2-4 cm / 15-22 deg away and the lift loses it. There: 25% -> 97% stable, replay 77 -> 87 steps.
+6. The frames are validated again; both reports go into ``quality["physical"]``.
 """
 
 from __future__ import annotations
@@ -56,6 +62,10 @@ class PhysicalConfig:
     hold_blend_frames: int = 8
     clear_table: bool = True
     min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
+    # squeeze adaptation (step 5): fractions of the squeeze offset tried on a hold that still
+    # fails, kept only when then >= ``squeeze_min_held`` of its frames hold; () switches it off
+    squeeze_scales: tuple[float, ...] = (2 / 3, 1 / 3)
+    squeeze_min_held: float = 0.95
     table_margin_m: float = 0.001
     # a reference is cleared when a link goes deeper than ``table_tolerance_m`` below the table,
     # and then every frame deeper than ``table_clear_m``: the table's soft contact absorbs a few
@@ -231,6 +241,9 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         if trial_report.stable_fraction <= after.stable_fraction:
             break
         refined, after, seat_rounds = trial, trial_report, seat_rounds + 1
+    squeeze_info: list[dict] = []
+    if cfg.squeeze_scales and not after.stable.all():
+        refined, after, squeeze_info = _adapt_squeeze(refined, after, cfg, core, sims)
     if cfg.clear_table and len(repairs):  # the repairs do not see the table: clear it again
         refined, again = _cleared(refined, gm_table, k_obj, cfg)
         if again:
@@ -253,6 +266,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         "runs_reverted": reverted,
         "runs_abandoned": abandoned,
         "seat_rounds": seat_rounds,
+        "squeeze_scaled_holds": sum(h["scale"] < 1.0 for h in squeeze_info),
         "max_drift_before_m": float(before.drift_pos_m.max(initial=0.0)),
         "max_drift_after_m": float(after.drift_pos_m.max(initial=0.0)),
         "min_contact_dist_after_m": float(min((r["min_dist_after_m"] for r in repairs),
@@ -260,12 +274,50 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
         "time_s": elapsed,
     }
     history = {"config": asdict(cfg), "repairs": repairs, "table_frames": table_frames,
-               "rigid_holds": hold_info,
+               "rigid_holds": hold_info, "squeeze_adaptation": squeeze_info,
                "unstable_before": before.unstable_frames.tolist(),
                "unstable_after": after.unstable_frames.tolist()}
     quality["max_table_penetration_after_m"] = _max_table_depth(refined, gm_table)
     out = refined.replace(quality={**original.quality, "physical": quality})
     return out.with_history("refine_physical", **history)
+
+
+def _adapt_squeeze(robot: RobotDemo, report: object, cfg: PhysicalConfig, core: object,
+                   cache: dict) -> tuple[RobotDemo, object, list[dict]]:
+    """Step 5: per hold (run of contact frames) with frames that still fail, the squeeze
+    offset (PD target - pose) scaled by each of ``squeeze_scales`` (largest first), ramped back
+    to the full squeeze over ``blend_frames`` on each side; the first scale with which at least
+    ``squeeze_min_held`` of the hold's frames hold is kept. Only a whole fix: a gentler squeeze
+    that makes a few more frames pass the static check costs grip in the replay (measured on
+    the GT chain: UseToothbrush-Shadow 12% -> 39% stable, replay 193 -> 102 steps;
+    HoldMicrophone-Inspire 13% -> 41%, 219 -> 69)."""
+    frames, n_t = report.contact_frames, robot.n_frames
+    offset = robot.control_qpos - robot.qpos
+    target, info = robot.control_qpos.copy(), []
+    for run in _runs(frames):
+        rows = np.isin(frames, run)
+        held = int(report.stable[rows].sum())
+        if held >= cfg.squeeze_min_held * len(run):
+            continue
+        span = np.arange(max(run[0] - cfg.blend_frames, 0),
+                         min(run[-1] + cfg.blend_frames + 1, n_t))
+        edge = np.minimum(span - run[0], run[-1] - span)  # < 0 outside the run
+        ramp = np.clip(1.0 + edge / (cfg.blend_frames + 1), 0.0, 1.0)[:, None]
+        best, best_scale = held, 1.0
+        for scale in sorted(cfg.squeeze_scales, reverse=True):
+            trial = target.copy()
+            trial[span] = robot.qpos[span] + (1.0 - ramp * (1.0 - scale)) * offset[span]
+            rep = validate(robot.replace(target_qpos=trial), cfg.stability, frames=run,
+                           core=core, cache=cache)
+            if rep.stable.sum() >= cfg.squeeze_min_held * len(run):
+                best, best_scale, target = int(rep.stable.sum()), scale, trial
+                break
+        info.append({"frames": [int(run[0]), int(run[-1])], "scale": best_scale,
+                     "held_before": held, "held_after": best, "of": int(len(run))})
+    if not any(h["scale"] < 1.0 for h in info):
+        return robot, report, info
+    out = robot.replace(target_qpos=target)
+    return out, validate(out, cfg.stability, frames=frames, core=core, cache=cache), info
 
 
 def _inside_wrist_box(robot: RobotDemo, original: RobotDemo) -> RobotDemo:
