@@ -61,8 +61,9 @@ def run(tasks: list[str], hands: list[str]) -> list[dict]:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| task | hand | contact frames | stable before -> after | table mm before -> after "
-            "| keyframes (runs kept/reverted) | C2 s | replay steps before -> after / of | "
-            "replay success before -> after |\n|---|---|---|---|---|---|---|---|---|\n")
+            "| keyframes (runs kept/reverted/abandoned) | C2 s "
+            "| replay steps before -> after / of | replay success before -> after |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
         a, b = r["replay_before"], r["replay_after"]
@@ -71,7 +72,8 @@ def markdown(rows: list[dict]) -> str:
             f"{r['stable_fraction_before']:.0%} -> {r['stable_fraction_after']:.0%} | "
             f"{1000 * r['max_table_penetration_before_m']:.0f} -> "
             f"{1000 * r['max_table_penetration_after_m']:.1f} | {r['keyframes']} "
-            f"({r.get('runs_repaired', 0)}/{r.get('runs_reverted', 0)}) | {r['time_s']:.0f} | "
+            f"({r.get('runs_repaired', 0)}/{r.get('runs_reverted', 0)}/"
+            f"{r.get('runs_abandoned', 0)}) | {r['time_s']:.0f} | "
             f"{a['mean_frames']:.0f} -> {b['mean_frames']:.0f} / {a['reference_frames']:.0f} | "
             f"{a['successes']} -> {b['successes']} |")
     n = max(len(rows), 1)

@@ -195,7 +195,8 @@ def test_squeeze_adaptation_gives_an_overpressed_hold_back_its_grip():
     from v2p_envs.refine.stability import _core
 
     robot = load_reference("stack_blocks", "arti_mano", "gt")  # every contact frame holds
-    cfg = PhysicalConfig()
+    # a ladder with 1/3 on it: a third of three times the squeeze is the original squeeze
+    cfg = dataclasses.replace(PhysicalConfig(), squeeze_scales=(2 / 3, 1 / 3))
     core, cache = _core(robot), {}
     over = robot.replace(target_qpos=robot.qpos + 3.0 * (robot.control_qpos - robot.qpos))
     report = validate(over, cfg.stability, core=core, cache=cache)
@@ -203,6 +204,7 @@ def test_squeeze_adaptation_gives_an_overpressed_hold_back_its_grip():
     out, after, info = _adapt_squeeze(over, report, cfg, core, cache)
     (hold,) = [h for h in info if h["scale"] < 1.0]
     assert hold["scale"] == pytest.approx(1 / 3)  # 2/3 was tried first and did not hold
+    assert hold["tried"] == pytest.approx([2 / 3, 1 / 3])
     assert after.stable_fraction >= 0.95 and hold["held_after"] >= 0.95 * hold["of"]
     np.testing.assert_array_equal(out.qpos, over.qpos)  # poses untouched, only the targets
     a, b = hold["frames"]
@@ -211,6 +213,13 @@ def test_squeeze_adaptation_gives_an_overpressed_hold_back_its_grip():
     far = np.ones(robot.n_frames, bool)
     far[max(a - cfg.blend_frames, 0):b + cfg.blend_frames + 1] = False
     np.testing.assert_array_equal(out.control_qpos[far], over.control_qpos[far])
+    # the chunked check that gives a trial up early decides as the full validation does
+    from v2p_envs.refine.physical import _held_within
+
+    run = np.arange(a, b + 1)
+    full = validate(robot, cfg.stability, frames=run, core=core, cache=cache).stable.sum()
+    assert full >= 0.95 * len(run) and _held_within(robot, run, cfg, core, cache) == full
+    assert _held_within(over, run, cfg, core, cache) is None
     # a scale that fixes only part of a hold is not taken (it would trade grip for the check)
     strict = dataclasses.replace(cfg, squeeze_min_held=1.01)
     same, _, info = _adapt_squeeze(over, report, strict, core, cache)

@@ -22,12 +22,14 @@
    the stable fraction. Off by default: on HoldMicrophone-Inspire it raised the stable frames
    from 2% to 66% (seat offset median 24 -> 7 mm), but the zero-residual replay got shorter
    (111 -> 50 steps: the shifted wrist meets the object during the closure on the table).
-5. Squeeze adaptation (ours): a hold that still fails is tried with 2/3 and then 1/3 of its
-   squeeze offset (ramped back to the full squeeze at its ends), and keeps the first that makes
-   >= 95% of its frames hold. On the estimate chain the 15 mm squeeze is the grip the GT replays
-   were tuned with, pressing fingers that the estimate already put a centimetre into the object
-   (HoldMicrophone-XHand: the middle finger 10-13 mm deeper than a GT grasp): the object seats
-   2-4 cm / 15-22 deg away and the lift loses it. There: 25% -> 97% stable, replay 77 -> 87 steps.
+5. Squeeze adaptation (ours): a hold that still fails is tried with 2/3, 1/2, 1/3, 1/6 and then
+   none of its squeeze offset (ramped back to the full squeeze at its ends), and keeps the first
+   that makes >= 95% of its frames hold. On the estimate chain the 15 mm squeeze is the grip the
+   GT replays were tuned with, pressing fingers that the estimate already put a centimetre into
+   the object (HoldMicrophone-XHand: the middle finger 10-13 mm deeper than a GT grasp): the
+   object seats 2-4 cm / 15-22 deg away and the lift loses it. There: 25% -> 97% stable, replay
+   77 -> 87 steps. A finger a centimetre inside grips with its PD error alone, so a hold may end
+   with no extra squeeze at all (UseToothbrush-XHand: 54% -> 100% stable, replay unchanged).
 6. The frames are validated again; both reports go into ``quality["physical"]``.
 """
 
@@ -64,7 +66,7 @@ class PhysicalConfig:
     min_run_gain: float = 0.25  # a run's repair is kept if it makes >= this fraction more hold
     # squeeze adaptation (step 5): fractions of the squeeze offset tried on a hold that still
     # fails, kept only when then >= ``squeeze_min_held`` of its frames hold; () switches it off
-    squeeze_scales: tuple[float, ...] = (2 / 3, 1 / 3)
+    squeeze_scales: tuple[float, ...] = (2 / 3, 1 / 2, 1 / 3, 1 / 6, 0.0)
     squeeze_min_held: float = 0.95
     table_margin_m: float = 0.001
     # a reference is cleared when a link goes deeper than ``table_tolerance_m`` below the table,
@@ -303,21 +305,40 @@ def _adapt_squeeze(robot: RobotDemo, report: object, cfg: PhysicalConfig, core: 
                          min(run[-1] + cfg.blend_frames + 1, n_t))
         edge = np.minimum(span - run[0], run[-1] - span)  # < 0 outside the run
         ramp = np.clip(1.0 + edge / (cfg.blend_frames + 1), 0.0, 1.0)[:, None]
-        best, best_scale = held, 1.0
+        best, best_scale, tried = held, 1.0, []
         for scale in sorted(cfg.squeeze_scales, reverse=True):
+            tried.append(float(scale))
             trial = target.copy()
             trial[span] = robot.qpos[span] + (1.0 - ramp * (1.0 - scale)) * offset[span]
-            rep = validate(robot.replace(target_qpos=trial), cfg.stability, frames=run,
-                           core=core, cache=cache)
-            if rep.stable.sum() >= cfg.squeeze_min_held * len(run):
-                best, best_scale, target = int(rep.stable.sum()), scale, trial
+            n_held = _held_within(robot.replace(target_qpos=trial), run, cfg, core, cache)
+            if n_held is not None:
+                best, best_scale, target = n_held, scale, trial
                 break
         info.append({"frames": [int(run[0]), int(run[-1])], "scale": best_scale,
-                     "held_before": held, "held_after": best, "of": int(len(run))})
+                     "tried": tried, "held_before": held, "held_after": best, "of": int(len(run))})
     if not any(h["scale"] < 1.0 for h in info):
         return robot, report, info
     out = robot.replace(target_qpos=target)
     return out, validate(out, cfg.stability, frames=frames, core=core, cache=cache), info
+
+
+def _held_within(robot: RobotDemo, run: np.ndarray, cfg: PhysicalConfig, core: object,
+                 cache: dict, chunks: int = 4) -> int | None:
+    """The number of ``run``'s frames that hold if at least ``squeeze_min_held`` of them do,
+    else None. Validated in interleaved chunks (every ``chunks``-th frame, the first chunk
+    sampling the whole hold) and given up once more frames failed than the bar allows: most
+    trials fail, and a failing trial usually fails on its first chunk already."""
+    need = int(np.ceil(cfg.squeeze_min_held * len(run) - 1e-9))
+    failed, held = 0, 0
+    for c in range(chunks):
+        part = run[c::chunks]
+        if len(part) == 0:
+            continue
+        ok = int(validate(robot, cfg.stability, frames=part, core=core, cache=cache).stable.sum())
+        held, failed = held + ok, failed + len(part) - ok
+        if failed > len(run) - need:
+            return None
+    return held
 
 
 def _inside_wrist_box(robot: RobotDemo, original: RobotDemo) -> RobotDemo:
