@@ -50,7 +50,7 @@ def run(tasks: list[str], hands: list[str], mm: list[float], n_dir: int) -> list
     from v2p_envs.envs.evaluate import evaluate_env
     from v2p_envs.envs.registration import HAND_ENV_NAMES
     from v2p_envs.paths import data_dir
-    from v2p_envs.references import gt_reference
+    from v2p_envs.pipeline import gt_reference
     from v2p_envs.tasks import get_task
 
     dirs = directions(n_dir)

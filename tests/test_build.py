@@ -9,7 +9,8 @@ import pytest
 
 from v2p_envs.demo import RobotDemo
 from v2p_envs.paths import data_dir
-from v2p_envs.references import build_references, default_plan, reference_path
+from v2p_envs.pipeline import build_references, default_plan
+from v2p_envs.references import reference_path
 
 
 @pytest.fixture()

@@ -1,4 +1,5 @@
-"""The ``v2p`` command line: the hands table, rendering, and clear errors on bad input."""
+"""The ``v2p`` command line: the hands table, rendering, retargeting, the main job, help and
+name parsing (the error policy on bad input: test_cli_errors.py)."""
 
 from __future__ import annotations
 
@@ -72,3 +73,22 @@ def test_main_job_runs_on_the_shipped_data(tmp_path, capsys):
         assert (tmp_path / "retarget" / f"human_gt_{hand}.png").is_file()
     out = capsys.readouterr().out
     assert "Robot hands" in out and "Retargeted" in out
+
+
+def test_help_and_list(capsys):
+    assert main(["--help"]) == 0
+    assert main(["refine", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "geometric" in out and "physical" in out
+    assert main(["list"]) == 0
+    assert "V2P/PlaceOrange-XHand-v0" in capsys.readouterr().out
+
+
+def test_names_are_canonical_and_all_expands():
+    from v2p_envs.cli._common import expand, hand_arg, task_arg
+    from v2p_envs.tasks import TASK_NAMES
+
+    assert hand_arg()("XHand") == "xhand" and task_arg()("PlaceOrange") == "place_orange"
+    assert expand(["xhand", "xhand", "inspire"], HAND_NAMES) == ["xhand", "inspire"]
+    assert expand(["xhand", "all"], HAND_NAMES) == list(HAND_NAMES)
+    assert expand("all", TASK_NAMES) == list(TASK_NAMES) and expand(None, TASK_NAMES) == []

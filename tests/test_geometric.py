@@ -327,10 +327,19 @@ def test_propagation_filter_and_smoothing_ignore_a_jump() -> None:
     np.testing.assert_array_equal(smooth.wrist_pos[~frames], state.wrist_pos[~frames])
 
 
-def test_ablation_skip_is_identity(orange_gt: HumanDemo) -> None:
+def test_ablation_skip_is_identity_with_contact_flags(orange_gt: HumanDemo) -> None:
+    from v2p_envs.refine.geometric import detect_contacts
+
     res = refine_geometric(orange_gt, dataclasses.replace(FAST, stages=()))
     np.testing.assert_array_equal(res.demo.keypoints, orange_gt.keypoints)
     assert "skipped" in res.demo.history[-1]
+    # the geometry is untouched, but the squeeze phase downstream needs contact flags
+    assert res.demo.contact is not None and res.demo.contact.any()
+    np.testing.assert_array_equal(res.demo.contact, detect_contacts(orange_gt, FAST))
+    # on GT the rule finds the hold (measured 80% frame agreement: the rule is stricter at
+    # the ends of the hold, where the GT fingers are still closing)
+    agree = (res.demo.contact.any(1) == orange_gt.contact.any(1)).mean()
+    assert agree > 0.75
 
 
 def test_bad_input_errors(orange_gt: HumanDemo) -> None:

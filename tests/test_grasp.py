@@ -1,4 +1,4 @@
-"""Tests for v2p_envs.synth.hand_geometry and v2p_envs.synth.grasp (few restarts: fast)."""
+"""Tests for v2p_envs.hand_geometry and v2p_envs.synth.grasp (few restarts: fast)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from v2p_envs.human import FINGER_KEYPOINTS, FINGERS
-from v2p_envs.objects import OBJECT_NAMES, get_object
-from v2p_envs.synth import grasp as grasp_mod
-from v2p_envs.synth.grasp import Grasp, pregrasp, synthesize_task_grasp
-from v2p_envs.synth.hand_geometry import (
+from v2p_envs.hand_geometry import (
     HINGE_AXES,
     HINGE_LIMITS,
     HandGeometry,
@@ -20,6 +16,10 @@ from v2p_envs.synth.hand_geometry import (
     evaluate_pose,
     hinges_to_pose,
 )
+from v2p_envs.human import FINGER_KEYPOINTS, FINGERS
+from v2p_envs.objects import OBJECT_NAMES, get_object
+from v2p_envs.synth import grasp as grasp_mod
+from v2p_envs.synth.grasp import Grasp, pregrasp, synthesize_task_grasp
 
 FAST = {"n_restarts": 4, "n_iters": 250}
 

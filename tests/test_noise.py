@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from v2p_envs import rotations
+from v2p_envs.camera import fallback_camera_extrinsics
 from v2p_envs.demo import HumanDemo
 from v2p_envs.human import HumanHand
 from v2p_envs.synth.noise import (
@@ -16,10 +17,9 @@ from v2p_envs.synth.noise import (
     OBJECT_ERROR_KEYS,
     NoiseParams,
     estimate_errors,
-    fallback_camera_extrinsics,
-    manipulated_object_index,
     monocular_estimate,
 )
+from v2p_envs.tasks import manipulated_object_index
 
 HAND = HumanHand(use_env=False)
 ARRAYS = ("wrist_pos", "wrist_quat", "hand_pose", "keypoints", "object_pose", "hand_shape")

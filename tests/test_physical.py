@@ -192,12 +192,12 @@ def test_squeeze_adaptation_gives_an_overpressed_hold_back_its_grip():
     import dataclasses
 
     from v2p_envs.refine.physical import _adapt_squeeze
-    from v2p_envs.refine.stability import _core
+    from v2p_envs.refine.stability import stability_scene
 
     robot = load_reference("stack_blocks", "arti_mano", "gt")  # every contact frame holds
     # a ladder with 1/3 on it: a third of three times the squeeze is the original squeeze
     cfg = dataclasses.replace(PhysicalConfig(), squeeze_scales=(2 / 3, 1 / 3))
-    core, cache = _core(robot), {}
+    core, cache = stability_scene(robot), {}
     over = robot.replace(target_qpos=robot.qpos + 3.0 * (robot.control_qpos - robot.qpos))
     report = validate(over, cfg.stability, core=core, cache=cache)
     assert report.stable_fraction < 0.5  # three times the squeeze pushes the block out

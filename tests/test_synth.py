@@ -1,4 +1,4 @@
-"""Synthetic task data: scripted object paths, GT demo assembly, squeeze, shipped files."""
+"""Synthetic task data: scripted object paths, GT demo assembly, shipped files."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from v2p_envs.demo import HumanDemo
 from v2p_envs.paths import data_dir
 from v2p_envs.rotations import geodesic_angle
-from v2p_envs.synth.build import gt_geometry, squeezed, synthesize_task
+from v2p_envs.synth.build import gt_geometry, synthesize_task
 from v2p_envs.synth.task_motion import keyframes, object_path
 from v2p_envs.tasks import TASK_NAMES, get_task
 
@@ -64,33 +64,6 @@ def test_gt_demo_geometry_meets_the_targets(orange):
     assert geo["max_penetration_mm"] <= 2.0
     assert geo["max_table_penetration_mm"] <= 2.0
     assert geo["contact_tip_distance_max_mm"] <= 3.0
-
-
-def test_squeeze_presses_contact_tips_into_the_object(orange):
-    from v2p_envs.objects import get_object
-    from v2p_envs.rotations import quat_to_matrix
-
-    pressed = squeezed(orange, 0.01)
-    k = list(orange.object_names).index("orange")
-    t = int(np.flatnonzero(orange.contact[:, 1])[10])  # a frame where the index finger holds
-    rot = np.asarray(quat_to_matrix(np.asarray(orange.object_pose[t, k, 3:])))
-    local = (pressed.keypoints[t, 8] - orange.object_pose[t, k, :3]) @ rot
-    before = (orange.keypoints[t, 8] - orange.object_pose[t, k, :3]) @ rot
-    sd = get_object("orange").signed_distance
-    assert sd(local[None])[0] == pytest.approx(sd(before[None])[0] - 0.01, abs=1e-3)
-    assert pressed.history[-1]["stage"] == "squeeze"
-
-
-def test_squeeze_ramps_in_and_out():
-    from v2p_envs.synth.build import squeeze_profile
-
-    contact = np.zeros((40, 5), dtype=bool)
-    contact[10:30, 1] = True
-    profile = squeeze_profile(contact, fps=30.0, ramp_s=0.2)  # 6 frames
-    assert (profile[:, [0, 2, 3, 4]] == 0).all() and (profile[:10, 1] == 0).all()
-    assert 0 < profile[10, 1] < profile[12, 1] < 1 and profile[15:25, 1].min() == 1.0
-    assert 0 < profile[29, 1] < 1 and (profile[30:, 1] == 0).all()
-    assert (np.diff(profile[10:16, 1]) > 0).all()
 
 
 def test_gt_demo_closes_then_holds_before_lifting(orange):

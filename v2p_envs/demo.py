@@ -16,7 +16,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,15 +31,6 @@ N_KEYPOINTS = 21
 QUAT_TOL = 1e-3  # |‖q‖ - 1| allowed; float32 round trips stay far inside it
 
 _D = TypeVar("_D", bound="_Demo")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_FILE_MODE = 0o666 & ~_umask()
 
 
 class DemoValidationError(ValueError):
@@ -244,19 +234,11 @@ class _Demo:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the demo to ``path`` atomically (temp file in the same folder, then rename)."""
+        from .io import atomic_write
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; a saved demo is an ordinary file
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **self._to_arrays())
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_write(path, "wb") as fh:
+            np.savez_compressed(fh, **self._to_arrays())
         return path
 
     @classmethod
@@ -265,6 +247,7 @@ class _Demo:
         path = Path(path)
         if not path.is_file():
             raise DemoValidationError("(file)", "an existing .npz file", "no such file", path=path)
+        _check_npz(path)
         try:
             with np.load(path, allow_pickle=False) as data:
                 raw = {key: data[key] for key in data.files}
@@ -303,6 +286,16 @@ class _Demo:
             else:
                 kwargs[f.name] = value
         return cls(**kwargs)
+
+
+def _check_npz(path: Path) -> None:
+    """An npz archive is a zip file; say so plainly instead of numpy's pickle message."""
+    if not zipfile.is_zipfile(path):
+        with open(path, "rb") as fh:
+            npy = fh.read(6) == b"\x93NUMPY"
+        got = ("a .npy array file" if npy
+               else "a file that is not a zip archive (or a truncated one)")
+        raise DemoValidationError("(file)", "a readable npz archive (a zip file)", got, path=path)
 
 
 def _set(obj: Any, name: str, value: Any) -> None:
@@ -504,6 +497,8 @@ def load_demo(path: str | os.PathLike) -> HumanDemo | RobotDemo:
     """Load either kind of demo, dispatching on the file's ``schema`` field."""
     path = Path(path)
     try:
+        if path.is_file():
+            _check_npz(path)
         with np.load(path, allow_pickle=False) as data:
             schema = str(data["schema"]) if "schema" in data.files else "(missing)"
     except FileNotFoundError as exc:

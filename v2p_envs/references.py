@@ -1,4 +1,4 @@
-"""Robot references for the environments: where they live and how they are made.
+"""Robot references for the environments: where they live, their variants, how to load them.
 
 A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
 
@@ -13,18 +13,15 @@ A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
   ``<hand>_no_c2.npz`` (raw -> C1 -> retarget), ``<hand>_raw.npz`` (raw -> retarget); the
   object tracks are consolidated in all of them (it stands for the tracker fusion, perception).
 
-``qpos`` is the kinematic retarget (fingertips on the object's surface); with the squeeze phase,
-``target_qpos`` is the retarget of the same demo with the contact fingertips pressed
-``SQUEEZE_DEPTH_M[hand]`` into the object (a PD finger stops at the surface and presses with
-almost no force unless its target lies inside). Contact comes from the demo's flags: GT's, or
-C1's contact rule on the estimate (also when C1's optimisation is skipped).
+How each variant is built: :mod:`v2p_envs.pipeline`. This module only names and loads them,
+so the environments (which load references and never build one) do not import the stages.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .demo import HumanDemo, RobotDemo
+from .demo import RobotDemo
 from .hands import HAND_NAMES, UnknownHandError
 from .paths import data_dir
 from .tasks import get_task
@@ -32,12 +29,6 @@ from .tasks import get_task
 VARIANTS = ("full", "gt", "gt_no_c2", "no_c1", "no_c2", "raw")
 # the environments' reference: the paper's chain, video estimate -> C1 -> retarget -> C2
 DEFAULT_VARIANT = "full"
-_USES = {"full": (True, True), "no_c1": (False, True), "no_c2": (True, False),
-         "raw": (False, False)}  # variant -> (C1, C2) on the estimate
-# Squeeze depth per hand (the paper's per-hand squeeze phase). One value for all five hands for
-# now: the GT Arti-MANO replay was tuned at 15 mm (10 and 20 mm were measured worse).
-SQUEEZE_DEPTH_M = {"xhand": 0.015, "allegro": 0.015, "inspire": 0.015, "shadow": 0.015,
-                   "arti_mano": 0.015}
 
 
 class MissingReferenceError(FileNotFoundError):
@@ -74,130 +65,9 @@ def load_reference(task: str, hand: str, variant: str = DEFAULT_VARIANT, root: P
         raise MissingReferenceError(
             f"no {variant!r} reference for task {get_task(task).name!r} and hand "
             f"{hand_key(hand)!r}: {path} does not exist (make it with `v2p build --task "
-            f"{get_task(task).name} --hand {hand_key(hand)}`)")
+            f"{get_task(task).name} --hand {hand_key(hand)} --variant {variant}`)"
+            if variant in VARIANTS else
+            f"unknown reference variant {variant!r} ({path} does not exist): expected one of "
+            f"{', '.join(VARIANTS)} (`v2p build --task {get_task(task).name} --hand "
+            f"{hand_key(hand)} --variant V` makes variant V)")
     return RobotDemo.load(path)
-
-
-def retarget_reference(human: HumanDemo, hand: str, squeeze: bool = True) -> RobotDemo:
-    """Retarget ``human`` to ``hand``: kinematic qpos, plus (``squeeze``) the PD targets of the
-    same demo with its contact fingertips pressed ``SQUEEZE_DEPTH_M[hand]`` into the object."""
-    from .retarget import Retargeter
-    from .synth.build import squeezed
-
-    key = hand_key(hand)
-    robot = Retargeter(key, side=human.side)(human)
-    if not squeeze or human.contact is None:
-        return robot
-    depth = SQUEEZE_DEPTH_M[key]
-    target = Retargeter(key, side=human.side)(squeezed(human, depth))
-    return robot.replace(target_qpos=target.qpos).with_history("squeeze_phase", depth_m=depth)
-
-
-def gt_reference(human: HumanDemo, hand: str, c2: bool = True) -> RobotDemo:
-    """Retarget a ground-truth human demo to ``hand``: kinematic qpos + squeezed PD targets,
-    then (``c2``) the physical refinement."""
-    robot = retarget_reference(human, hand)
-    if c2:
-        from .refine.physical import refine_physical
-
-        robot = refine_physical(robot)
-    return robot.with_history("reference", variant="gt" if c2 else "gt_no_c2")
-
-
-def estimate_reference(raw: HumanDemo, hand: str, variant: str,
-                       refined: HumanDemo | None = None) -> RobotDemo:
-    """An estimate-based variant (``full``, ``no_c1``, ``no_c2``, ``raw``) of ``raw``.
-    ``refined``: C1's output for ``raw`` if already computed (it is a pure function of raw)."""
-    from .refine.geometric import refine_geometric
-
-    if variant not in _USES:
-        raise ValueError(f"unknown estimate variant {variant!r}; expected one of {sorted(_USES)}")
-    use_c1, use_c2 = _USES[variant]
-    if use_c1:
-        human = refined if refined is not None else refine_geometric(raw).demo
-    else:  # contact flags by C1's rule on the unrefined estimate, geometry untouched
-        from .refine.config import GeometricConfig
-
-        human = refine_geometric(raw, GeometricConfig(stages=())).demo
-    robot = retarget_reference(human, hand, squeeze=use_c2)
-    if use_c2:
-        from .refine.physical import refine_physical
-
-        robot = refine_physical(robot)
-    return robot.with_history("reference", variant=variant)
-
-
-def default_plan(tasks: list[str], hands: list[str]) -> list[tuple[str, str, str]]:
-    """What ``v2p build --variant paper`` makes: ``full``, ``gt`` and ``gt_no_c2`` for every
-    pair, plus the paper's ablation variants (no C1, no C2, neither) for XHand."""
-    plan = []
-    for task in tasks:
-        for hand in hands:
-            plan += [(task, hand, "full"), (task, hand, "gt"), (task, hand, "gt_no_c2")]
-            if hand == "xhand":
-                plan += [(task, hand, v) for v in ("no_c1", "no_c2", "raw")]
-    return plan
-
-
-def _up_to_date(path: Path, source_hash: str, variant: str,
-                refined_hash: str | None = None) -> bool:
-    """The file at ``path`` is ``variant`` made from the human demo ``source_hash`` (and, for
-    the C1 variants, from the refined demo ``refined_hash``: a changed C1 rebuilds them)."""
-    if not path.is_file():
-        return False
-    try:
-        existing = RobotDemo.load(path)
-    except ValueError:
-        return False  # unreadable or invalid: rebuild it
-    variants = [h.get("variant") for h in existing.history if h.get("stage") == "reference"]
-    root_hash = existing.quality.get("source_demo_root", existing.source_demo)
-    if refined_hash is not None and existing.quality.get("source_refined") != refined_hash:
-        return False
-    return root_hash == source_hash and variants[-1:] == [variant]
-
-
-def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
-                     force: bool = False, progress: bool = True) -> list[Path]:
-    """Write every (task, hand, variant) of ``plan``; finished, up-to-date files are skipped
-    (resumable: a reference is a pure function of its human demo), each write is atomic."""
-    from tqdm.auto import tqdm
-
-    root = Path(root) if root is not None else data_dir("trajectories")
-    written, refined = [], {}
-    for task, hand, variant in tqdm(plan, desc="references", disable=not progress):
-        task, hand = get_task(task).name, hand_key(hand)
-        if variant not in VARIANTS:
-            raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
-        gt = variant in ("gt", "gt_no_c2")
-        source = root / task / ("human_gt.npz" if gt else "human_raw.npz")
-        human = HumanDemo.load(source)
-        path = reference_path(task, hand, variant, root)
-        uses_c1 = not gt and _USES[variant][0]
-        if uses_c1 and task not in refined:  # the shipped file when current, else C1 now
-            refined[task] = _refined_for(human, root / task / "human_refined.npz")
-        # the data hash: re-running C1 rewrites its timings, not its result
-        refined_hash = refined[task].data_hash() if uses_c1 else None
-        if not force and _up_to_date(path, human.content_hash(), variant, refined_hash):
-            continue
-        if gt:
-            robot = gt_reference(human, hand, c2=variant == "gt")
-        else:
-            robot = estimate_reference(human, hand, variant, refined.get(task))
-        quality = {**robot.quality, "source_demo_root": human.content_hash()}
-        if refined_hash is not None:
-            quality["source_refined"] = refined_hash
-        robot = robot.replace(quality=quality)
-        written.append(robot.save(path))
-    return written
-
-
-def _refined_for(raw: HumanDemo, shipped: Path) -> HumanDemo:
-    """C1's output for ``raw``: the shipped file when it was made from this raw, else computed."""
-    from .refine.geometric import refine_geometric
-
-    if shipped.is_file():
-        demo = HumanDemo.load(shipped)
-        sources = [h.get("raw_content_hash") for h in demo.history]
-        if raw.content_hash() in sources:
-            return demo
-    return refine_geometric(raw).demo

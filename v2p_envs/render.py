@@ -186,12 +186,12 @@ def save_png(image: np.ndarray | object, path: Path) -> Path:
     """Write a PNG atomically (temp file + rename)."""
     from PIL import Image
 
+    from .io import atomic_path
+
     pil = Image.fromarray(image) if isinstance(image, np.ndarray) else image
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    pil.save(tmp, format="PNG")
-    os.replace(tmp, path)
-    return path
+    with atomic_path(path) as tmp:  # a random temp name: a killed write leaves no clash
+        pil.save(tmp, format="PNG")
+    return Path(path)
 
 
 def render_all(

@@ -63,7 +63,10 @@ def _set_objects(model, data, names: Sequence[str], poses: np.ndarray) -> None:
 
 def retarget_strip(human: HumanDemo, robot: RobotDemo, n_frames: int = 5,
                    size: tuple[int, int] = (360, 360)):
-    """A PIL image: ``n_frames`` evenly spaced frames, human skeleton row above robot row."""
+    """A PIL image: ``n_frames`` (>= 1) evenly spaced frames, human skeleton row above robot
+    row."""
+    if not (isinstance(n_frames, int | np.integer) and n_frames >= 1):
+        raise ValueError(f"n_frames: expected an integer >= 1, got {n_frames!r}")
     import mujoco
 
     from .hands import load_hand

@@ -42,6 +42,10 @@ from .sim.floating_base import unwrap_euler, wrist_qpos_from_pose
 
 MCP_INDICES = (5, 9, 13, 17)
 GLITCH_THRESHOLD_M = 0.03
+SCALE_RANGE = (0.1, 10.0)  # robot / human size factors a retargeting can mean (models: ~1-1.5)
+# wrist -> middle-finger MCP of a human hand, in metres (MANO mean hand: 0.095); outside this
+# the track is in another unit or not a hand
+HAND_SPAN_RANGE_M = (0.05, 0.15)
 FINGER_L1 = {"thumb": 1, "index": 5, "middle": 9, "ring": 13, "little": 17}
 FINGER_TIP = {"thumb": 4, "index": 8, "middle": 12, "ring": 16, "little": 20}
 
@@ -82,9 +86,31 @@ class RetargetConfig:
     glitch_threshold_m: float = GLITCH_THRESHOLD_M
     threads: int = 1  # torch threads during the solve; tiny batched ops run fastest on one
 
+    def __post_init__(self) -> None:
+        lo, hi = SCALE_RANGE
+        if self.scale is not None and not (np.isfinite(self.scale) and lo <= self.scale <= hi):
+            raise RetargetError(f"RetargetConfig.scale: expected None (from the models) or a "
+                                f"finite number in [{lo:g}, {hi:g}], got {self.scale!r}")
+
 
 class RetargetError(ValueError):
-    """Bad retargeting input (shape, NaN, unknown hand); the message names the problem."""
+    """Bad retargeting input (shape, NaN, unit, unknown hand); the message names the problem."""
+
+
+def check_keypoint_units(keypoints: np.ndarray) -> float:
+    """Check that a (T, 21, 3) track is a hand in metres: the median wrist -> middle-MCP distance
+    must lie in :data:`HAND_SPAN_RANGE_M`. Returns it; raises :class:`RetargetError` saying
+    which unit was probably given otherwise."""
+    kp = np.asarray(keypoints, dtype=float)
+    span = float(np.median(np.linalg.norm(kp[:, 9] - kp[:, 0], axis=-1)))
+    lo, hi = HAND_SPAN_RANGE_M
+    if lo <= span <= hi:
+        return span
+    guess = next((f" (probably {unit}: divide by {div})" for unit, div in
+                  (("millimetres", 1000), ("centimetres", 100), ("inches", 39.37))
+                  if lo <= span / div <= hi), "")
+    raise RetargetError(f"keypoints: expected a hand in metres (wrist to middle-finger MCP "
+                        f"{lo:g}-{hi:g} m), got {span:.4g}{guess}")
 
 
 def repair_glitches(points: np.ndarray, threshold_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -161,6 +187,7 @@ def _check_keypoints(keypoints: Any) -> np.ndarray:
     if not np.isfinite(kp).all():
         frame = int(np.argwhere(~np.isfinite(kp))[0][0])
         raise RetargetError(f"keypoints: NaN/inf at frame {frame}; drop or fill such frames")
+    check_keypoint_units(kp)
     return kp
 
 
@@ -188,7 +215,8 @@ class Retargeter:
         self._human = HumanHand(side=self.hand.side, use_env=False)
         rest = np.asarray(self._human.rest_keypoints())
         self._knuckle_centre = rest[list(MCP_INDICES)].mean(axis=0)
-        self.scale = self.config.scale or self._model_scale(rest)
+        self.scale = (self._model_scale(rest) if self.config.scale is None
+                      else float(self.config.scale))
         # per keypoint: the structure (level-1/2 joints) scales to the robot's size; tips keep
         # the human's positions unless scale_tips, since they are what touches the object
         self.keypoint_scale = np.array(
@@ -254,6 +282,7 @@ class Retargeter:
         if demo.side != self.hand.side:
             raise RetargetError(
                 f"demo is a {demo.side} hand but the robot hand is {self.hand.side}")
+        check_keypoint_units(demo.keypoints)
         world_wrist = np.tile(np.eye(4), (demo.n_frames, 1, 1))
         world_wrist[:, :3, :3] = quat_to_matrix(np.asarray(demo.wrist_quat))
         world_wrist[:, :3, 3] = demo.wrist_pos

@@ -341,3 +341,21 @@ def geodesic_angle(a: Array, b: Array) -> Array:
     sin_t = 0.5 * ((vee * vee).sum(-1)) ** 0.5
     cos_t = 0.5 * (rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2] - 1)
     return atan2(sin_t, cos_t)
+
+
+def matrix_angle(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    """Geodesic angle (rad) between rotation matrices (..., 3, 3), numpy."""
+    cos = 0.5 * (np.einsum("...ij,...ij->...", rot_a, rot_b) - 1.0)
+    return np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
+
+
+def object_rotation_error(rot: np.ndarray, ref: np.ndarray, symmetry: str) -> np.ndarray:
+    """Rotation error (rad) of matrices (..., 3, 3) up to an object's symmetry, as ADD-S
+    scores it: none for ``"spherical"``, the angle between the z axes for ``"axial_z"``, the
+    geodesic angle otherwise."""
+    if symmetry == "spherical":
+        return np.zeros(rot.shape[:-2])
+    if symmetry == "axial_z":
+        cos = (rot[..., :, 2] * ref[..., :, 2]).sum(-1)
+        return np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
+    return matrix_angle(rot, ref)

@@ -20,9 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
 
 from v2p_envs.objects import get_object
+
+if TYPE_CHECKING:  # demo.py imports this module
+    from v2p_envs.demo import HumanDemo
 
 Role = Literal["manipulated", "target", "static"]
 GraspType = Literal["power", "pinch", "tripod", "top", "side", "handle"]
@@ -280,3 +285,19 @@ def get_task(name: str) -> TaskSpec:
         known = ", ".join(f"{t.name} ({t.env_name})" for t in _TASKS)
         raise UnknownTaskError(f"unknown task {name!r}; known tasks: {known}")
     return task
+
+
+def manipulated_object_index(demo: HumanDemo) -> np.ndarray:
+    """(T,) index into ``demo.object_names`` of the object the hand manipulates, per frame: the
+    task's manipulated object when the demo names a known task that has it, else the object
+    whose origin is nearest any keypoint. (The nearest-origin rule alone picks a hammer's rest
+    or a board over a 28 cm hammer held far from its origin.)"""
+    try:
+        name = get_task(demo.task).manipulated.name if demo.task else None
+    except UnknownTaskError:
+        name = None
+    if name in demo.object_names:
+        return np.full(demo.n_frames, demo.object_names.index(name), dtype=int)
+    dist = np.linalg.norm(demo.keypoints[:, None] - demo.object_pose[:, :, None, :3],
+                          axis=-1).min(-1)
+    return dist.argmin(axis=1)

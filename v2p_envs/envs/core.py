@@ -1,30 +1,36 @@
 """The batched tracking simulation behind :class:`TrackingEnv` and :class:`TrackingVectorEnv`.
 
-One :class:`TrackingCore` steps ``n`` copies of one scene with ``mjbatch`` (MuJoCo on a C++
-thread pool, GIL released; each copy keeps its full integration state, warm-start included, so
-a copy steps exactly like ``mj_step`` on its own ``MjData``: bit-identical to
-:func:`v2p_envs.sim.replay.replay` and to a single environment). The batch ends every control
-step with ``mj_forward`` so positions, contacts and contact sensors describe the reached state.
-Everything that is not physics (action mapping, observations, rewards, termination) is numpy
-over the batch's live (n, ...) views, so one copy and sixteen cost nearly the same Python time.
-Domain randomisation writes per-copy model parameters (``Batch.expand``).
+One :class:`TrackingCore` steps ``n`` copies of one :class:`~v2p_envs.sim.tracking_scene.
+TrackingScene` (the compiled model, ids, sensors, friction and reference bank) with ``mjbatch``
+(MuJoCo on a C++ thread pool, GIL released; each copy keeps its full integration state,
+warm-start included, so a copy steps exactly like ``mj_step`` on its own ``MjData``:
+bit-identical to :func:`v2p_envs.sim.replay.replay` and to a single environment). The batch
+ends every control step with ``mj_forward`` so positions, contacts and contact sensors describe
+the reached state. The task logic (action mapping, observations, rewards, termination) is
+numpy over the batch's live (n, ...) views, so one copy and sixteen cost nearly the same
+Python time. Domain randomisation writes per-copy model parameters (``Batch.expand``).
+
+Safety: a copy whose state is non-finite or moves faster than ``CoreConfig.max_speed`` (m/s or
+rad/s of any degree of freedom) terminates on that step with reason ``physics``, and every
+observation is clipped to +-``CoreConfig.obs_limit`` (non-finite entries become 0), so no value
+beyond that bound reaches a policy. Non-finite actions (NaN or inf) raise ``ValueError``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from ..demo import RobotDemo
-from ..sim.replay import reference_controls
-from ..sim.scene import SceneConfig, build_scene
+from ..rotations import matrix_angle, object_rotation_error
+from ..sim.scene import SceneConfig
+from ..sim.tracking_scene import TrackingScene, TrackingSceneConfig
 from . import rewards as R
 from .randomize import Randomization, apply_randomization
-from .reference_bank import ReferenceBank
-from .termination import GRACE_STEPS, Curriculum, exceeded, thresholds
+from .termination import Curriculum, TerminationConfig, exceeded, thresholds
 
 
 def _clip(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.ndarray:
@@ -33,22 +39,18 @@ def _clip(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.n
 
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-start included)
-# Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
-# joint (actuator control) ranges. Wide enough for every shipped reference (tests check): z from
-# -0.2 m since Shadow's wrist origin (its forearm root) goes 11 cm below the table top on Hammer.
-WRIST_POS_LO = np.array([-0.7, -0.7, -0.2])
-WRIST_POS_HI = np.array([0.7, 0.7, 0.9])
-WRIST_ROT_LIMIT = 4.0
 SHAPE_POINTS = 32
+SHAPE_RADIUS_M = 0.15
 # Simulation time of reference frame 0. MuJoCo resets a diverged data to time 0, so an offset
 # makes every such reset visible as time running backwards (see TrackingCore.physics).
 _TIME_ORIGIN_S = 1000.0
-SHAPE_RADIUS_M = 0.15
 
 
 @dataclass(frozen=True)
 class CoreConfig:
-    """Physics and episode settings of a tracking environment (see the env docstring)."""
+    """Physics, task and episode settings of a tracking environment (see the env docstring);
+    the defaults are the paper's values. Override with ``dataclasses.replace`` or as
+    ``gymnasium.make`` keyword arguments."""
 
     residual: bool = True  # residual stage: object terms, contact reward, friction 2.0
     physics_dt_s: float = 0.002  # rounded so a control step has whole substeps
@@ -56,10 +58,15 @@ class CoreConfig:
     hand_friction: float | None = None  # None: the paper's 2.0 (residual) / 4.0 (imitator)
     object_friction: float = 2.0
     velocity_feedforward: bool = True
+    scene: SceneConfig = field(default_factory=SceneConfig)  # solver, cone, no-slip, wrist PD
     lookahead: tuple[int, ...] = (1, 2, 4)  # reference frames ahead in the observation
+    reward: R.RewardConfig = field(default_factory=R.RewardConfig)
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
     curriculum: Curriculum = field(default_factory=Curriculum)
     randomization: Randomization | None = field(default_factory=Randomization)
     min_start_margin: int = 16  # RSI starts at least this many frames before the end
+    max_speed: float = 1e3  # m/s or rad/s of any dof beyond which a copy counts as diverged
+    obs_limit: float = 1e4  # every observation entry is clipped to +-this
     n_threads: int = 2
 
     @property
@@ -68,43 +75,17 @@ class CoreConfig:
             return self.hand_friction
         return 2.0 if self.residual else 4.0
 
-
-@dataclass
-class _Ids:
-    qadr: np.ndarray
-    dadr: np.ndarray
-    hinge_jnt: np.ndarray
-    act: np.ndarray
-    root: int
-    tips: np.ndarray
-    level1: np.ndarray
-    level2: np.ndarray
-    obj_body: int = -1
-    obj_qadr: int = -1
-    obj_dadr: int = -1
-    free_objects: list[tuple[int, int, int]] = field(default_factory=list)  # (k, qadr, dadr)
-    force_adr: np.ndarray | None = None  # (n_tips, 3) sensordata addresses
-    point_sites: np.ndarray | None = None  # wrist, tips, level-1, level-2[, object] sites
-    rot_bodies: np.ndarray | None = None  # wrist root[, object]
+    def tracking_scene(self) -> TrackingSceneConfig:
+        """The physics part of this config, as the scene (and C2) take it."""
+        return TrackingSceneConfig(
+            physics_dt_s=self.physics_dt_s, control_decimation=self.control_decimation,
+            hand_friction=self.friction_hand, object_friction=self.object_friction,
+            velocity_feedforward=self.velocity_feedforward, scene=self.scene)
 
 
 def _rot6(rot: np.ndarray) -> np.ndarray:
     """(..., 3, 3) -> (..., 6): the first two columns (a continuous rotation encoding)."""
     return rot[..., :, :2].reshape(*rot.shape[:-2], 6)
-
-
-def _angle(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
-    cos = 0.5 * (np.einsum("...ij,...ij->...", rot_a, rot_b) - 1.0)
-    return np.arccos(_clip(cos, -1.0, 1.0))
-
-
-def object_rotation_error(rot: np.ndarray, ref: np.ndarray, symmetry: str) -> np.ndarray:
-    """Rotation error up to the object's symmetry (matrices), as the replay scores it."""
-    if symmetry == "spherical":
-        return np.zeros(rot.shape[:-2])
-    if symmetry == "axial_z":
-        return np.arccos(_clip((rot[..., :, 2] * ref[..., :, 2]).sum(-1), -1.0, 1.0))
-    return _angle(rot, ref)
 
 
 def shape_encoding(object_def: object, n: int = SHAPE_POINTS, radius: float = SHAPE_RADIUS_M
@@ -122,68 +103,23 @@ class TrackingCore:
 
     def __init__(self, hand: object, references: list[RobotDemo], task: object | None,
                  n: int = 1, config: CoreConfig | None = None) -> None:
-        from ..objects import get_object
-
         self.cfg = config or CoreConfig()
-        self.hand, self.task, self.n = hand, task, int(n)
+        self.n = int(n)
         if self.n < 1:
             raise ValueError(f"need at least one environment copy, got n={n}")
         if task is None and self.cfg.residual:
             raise ValueError("the residual stage tracks an object: give a task")
-        fps = references[0].fps * self.cfg.control_decimation
-        self.substeps = max(1, round(1.0 / (fps * self.cfg.physics_dt_s)))
-        self.dt = 1.0 / fps
-        spec, info = build_scene(task, hand, SceneConfig(timestep_s=self.dt / self.substeps))
-        self.prefix = info.hand_prefix or ""
-        self.object_def = get_object(task.manipulated.object_name) if task is not None else None
-        self._add_sensors(spec)
-        self.model = spec.compile()
-        self._set_friction(self.model, list(info.object_bodies))
-        self._disarm_arm_stub(self.model)
-        if task is not None:
-            self._place_fixed_objects(references)
-        self.ids = self._find_ids(references[0])
-        ctrl = [self._reference_ctrl(r) for r in references]
-        if self.cfg.control_decimation > 1:
-            references, ctrl = self._upsample(references, ctrl)
-        self.bank = ReferenceBank.build(
-            references, hand, ctrl, task.manipulated.name if task is not None else None,
-            self.object_def)
-        self.symmetry = self.object_def.symmetry if self.object_def is not None else "none"
+        scene = TrackingScene(hand, references, task, self.cfg.tracking_scene())
+        self.scene = scene
+        self.hand, self.task, self.prefix = scene.hand, scene.task, scene.prefix
+        self.model, self.ids, self.bank = scene.model, scene.ids, scene.bank
+        self.substeps, self.dt = scene.substeps, scene.dt
+        self.object_def, self.symmetry = scene.object_def, scene.symmetry
         self.shape = shape_encoding(self.object_def) if self.object_def is not None else None
         self._shape_rows = None if self.shape is None else np.tile(self.shape, (self.n, 1))
-        self._ctrl_lo, self._ctrl_hi = self._ctrl_range()
+        self._ctrl_lo, self._ctrl_hi = scene.ctrl_lo, scene.ctrl_hi
         self._ctrl_half = 0.5 * (self._ctrl_hi - self._ctrl_lo)
-        # per-step constants, made once: the state's velocity gather, the contact weights of
-        # every reference frame (they depend on the reference only), each reference's last row
-        gather = [self.ids.dadr]
-        if task is not None:
-            gather.append(self.ids.obj_dadr + np.arange(6))
-        self._vel_gather = np.concatenate(gather).astype(int)
-        self._omega = (R.proximity_weights(self.bank.tip_surface_m) if task is not None
-                       else None)
-        self._last_row = self.bank.offset + self.bank.length - 1
-        self._phase_den = np.maximum(self.bank.length - 1, 1)
-        n_pts = self.bank.points.shape[1]
-        self._obs_points = np.r_[0, np.arange(n_pts)[self.bank.slices["tips"]],
-                                 [n_pts - 1] if self.task is not None else []].astype(int)
-        self._obs_ref_points = np.ascontiguousarray(self.bank.points[:, self._obs_points])
-        self._obs_ref_rot2 = np.ascontiguousarray(self.bank.rots[..., :2])
-        self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual)
-        kernel_terms = [t for t in self.terms if t != "contact"]
-        self._alpha = np.array([R.REWARD_TABLE[t].alpha for t in kernel_terms])
-        self._weight = np.array([R.REWARD_TABLE[t].weight for t in kernel_terms])
-        order = ["wrist_pos", "wrist_rot", *[f"tip_{f}" for f in hand.fingers], "level1",
-                 "level2", "wrist_linvel", "wrist_angvel", "joint_vel"]
-        if task is not None:
-            order += ["object_pos", "object_rot", "object_linvel", "object_angvel"]
-        if order != kernel_terms:  # the fused error matrix relies on this column order
-            raise RuntimeError(f"reward term order {kernel_terms} != error columns {order}")
-        self._lookahead = np.array(self.cfg.lookahead)[None]
-        self.error_columns = kernel_terms
-        self.error_index = {name: k for k, name in enumerate(kernel_terms)}
-        self._check_cols, self._check_thr, self._check_why = thresholds(kernel_terms)
-        self._fused_error_maps()
+        self._setup_task()
         import mjbatch
 
         self.batch = mjbatch.Batch(self.model, self.n, num_threads=max(1, min(
@@ -211,136 +147,40 @@ class TrackingCore:
         self.last_action = np.zeros((self.n, self.model.nu))
         self.obs_blocks = self._block_sizes()
 
-    # ------------------------------------------------------------------ construction
-    def _add_sensors(self, spec: mujoco.MjSpec) -> None:
-        """Tracking sites at the wrist root and object origins (so every tracked point is one
-        ``site_xpos`` gather) and the net contact force of each fingertip link on the object."""
-        invisible = {"size": [0.001, 0.001, 0.001], "rgba": [0, 0, 0, 0], "group": 5}
-        spec.body(self.prefix + self.hand.root_body).add_site(name="track/wrist", **invisible)
-        if self.task is None:
-            return
-        spec.body(self.task.manipulated.name).add_site(name="track/object", **invisible)
-        model = spec.compile()
-        field_bit = 1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
-        for finger in self.hand.fingers:
-            site = model.site(self.prefix + self.hand.tip_sites[finger])
-            body = model.body(int(site.bodyid[0])).name
-            spec.add_sensor(name=f"force_{finger}", type=mujoco.mjtSensor.mjSENS_CONTACT,
-                            objtype=mujoco.mjtObj.mjOBJ_BODY, objname=body,
-                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname=self.task.manipulated.name,
-                            intprm=[field_bit, 3, 1])  # reduce 3 = net force
-
-    def _place_fixed_objects(self, references: list[RobotDemo]) -> None:
-        """The task's fixed objects (targets and supports, no joint) where the reference has
-        them (at its first frame): a reference made from an estimate has its own layout, moved
-        along the camera rays by the depth error, and a scene at the task's layout would not
-        support its objects. GT references carry the task layout itself (no change)."""
-        ref = references[0]
-        for item in self.task.objects:
-            if item.free or item.name not in ref.object_names:
-                continue
-            k = ref.object_names.index(item.name)
-            poses = {tuple(np.round(r.object_pose[0, k], 9)) for r in references
-                     if item.name in r.object_names}
-            if len(poses) > 1:
-                raise ValueError(f"references disagree on where the fixed object {item.name!r} "
-                                 "is; one environment has one layout")
-            pose = np.asarray(ref.object_pose[0, k], float)
-            body = self.model.body(item.name).id
-            if not np.allclose(self.model.body_pos[body], pose[:3], atol=1e-9, rtol=0):
-                self.model.body_pos[body] = pose[:3]
-            if not np.allclose(np.abs(self.model.body_quat[body] @ pose[3:]), 1.0, atol=1e-12):
-                self.model.body_quat[body] = pose[3:]
-
-    def _set_friction(self, model: mujoco.MjModel, objects: list[str]) -> None:
-        # MuJoCo takes the larger friction of two touching geoms: hand-object contacts get
-        # max(hand, object), object-table max(object, 0.1) = object's, hand-table the hand's.
-        for g in range(model.ngeom):
-            body = model.body(int(model.geom_bodyid[g])).name
-            if body.startswith(self.prefix):
-                model.geom_friction[g, 0] = self.cfg.friction_hand
-            elif body in objects:
-                model.geom_friction[g, 0] = self.cfg.object_friction
-
-    def _disarm_arm_stub(self, model: mujoco.MjModel) -> None:
-        """No collisions for a root body that is not the palm (Shadow's forearm): on a robot it
-        is the arm's flange, and the references are retargeted for the hand alone, so the stub
-        would otherwise plough through the table (measured: Shadow's forearm 2 cm in the table
-        at the start of PourCup)."""
-        if self.hand.root_body == self.hand.palm_body:
-            return
-        root = model.body(self.prefix + self.hand.root_body).id
-        for g in range(model.ngeom):
-            if model.geom_bodyid[g] == root:
-                model.geom_contype[g] = model.geom_conaffinity[g] = 0
-
-    def _find_ids(self, reference: RobotDemo) -> _Ids:
-        m, p, hand = self.model, self.prefix, self.hand
-        names = (*hand.wrist_joint_names, *hand.joint_names)
-        jnt = [m.joint(p + n).id for n in names]
-        levels = [(site, lvl) for _, site, lvl in hand.keypoint_sites if lvl != "tip"]
-        ids = _Ids(
-            qadr=np.array([m.jnt_qposadr[j] for j in jnt]),
-            dadr=np.array([m.jnt_dofadr[j] for j in jnt]),
-            hinge_jnt=np.array(jnt[3:6]),
-            act=np.array([m.actuator(p + a).id for a in (*hand.wrist_actuator_names,
-                                                         *hand.actuator_names)]),
-            root=m.body(p + hand.root_body).id,
-            tips=np.array([m.site(p + hand.tip_sites[f]).id for f in hand.fingers]),
-            level1=np.array([m.site(p + s).id for s, lvl in levels if lvl == "l1"]),
-            level2=np.array([m.site(p + s).id for s, lvl in levels if lvl == "l2"]),
-        )
-        if self.task is not None:
-            ids.obj_body = m.body(self.task.manipulated.name).id
-            jid = m.joint(f"{self.task.manipulated.name}/free").id
-            ids.obj_qadr, ids.obj_dadr = m.jnt_qposadr[jid], m.jnt_dofadr[jid]
-            for k, name in enumerate(reference.object_names):
-                j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{name}/free")
-                if j >= 0:
-                    ids.free_objects.append((k, m.jnt_qposadr[j], m.jnt_dofadr[j]))
-            ids.force_adr = np.array([m.sensor_adr[m.sensor(f"force_{f}").id]
-                                      for f in hand.fingers])[:, None] + np.arange(3)
-        points = [[m.site("track/wrist").id], ids.tips, ids.level1, ids.level2]
-        rots = [ids.root]
-        if self.task is not None:
-            points.append([m.site("track/object").id])
-            rots.append(ids.obj_body)
-        ids.point_sites = np.concatenate(points).astype(int)
-        ids.rot_bodies = np.array(rots)
-        return ids
-
-    def _reference_ctrl(self, demo: RobotDemo) -> np.ndarray:
-        return reference_controls(self.model, list(self.ids.act), self.hand, demo.control_qpos,
-                                  demo.fps, self.cfg.velocity_feedforward)
-
-    def _upsample(self, refs: list[RobotDemo], ctrl: list[np.ndarray]):
-        """Linear interpolation of each reference to ``control_decimation`` x its fps."""
-        k = self.cfg.control_decimation
-        out_r, out_c = [], []
-        for demo, c in zip(refs, ctrl, strict=True):
-            t_old = np.arange(demo.n_frames)
-            t_new = np.arange((demo.n_frames - 1) * k + 1) / k
-
-            def lerp(x: np.ndarray, t_new=t_new, t_old=t_old) -> np.ndarray:
-                flat = x.reshape(len(x), -1)
-                res = np.stack([np.interp(t_new, t_old, col) for col in flat.T], axis=1)
-                return res.reshape(len(t_new), *x.shape[1:])
-
-            pose = lerp(demo.object_pose)
-            if pose.shape[1]:
-                pose[..., 3:] /= np.linalg.norm(pose[..., 3:], axis=-1, keepdims=True)
-            out_r.append(demo.replace(fps=demo.fps * k, qpos=lerp(demo.qpos),
-                                      target_qpos=None, tip_pos=lerp(demo.tip_pos),
-                                      keypoint_pos=lerp(demo.keypoint_pos), object_pose=pose))
-            out_c.append(lerp(c))
-        return out_r, out_c
-
-    def _ctrl_range(self) -> tuple[np.ndarray, np.ndarray]:
-        lo = self.model.actuator_ctrlrange[self.ids.act, 0].copy()
-        hi = self.model.actuator_ctrlrange[self.ids.act, 1].copy()
-        lo[:3], hi[:3] = WRIST_POS_LO, WRIST_POS_HI
-        lo[3:6], hi[3:6] = -WRIST_ROT_LIMIT, WRIST_ROT_LIMIT
-        return lo, hi
+    def _setup_task(self) -> None:
+        """Per-step constants of the task logic: the velocity gather, the contact weights of
+        every reference frame, each reference's last row, the reward table as arrays, the
+        termination thresholds and the fused error maps."""
+        hand, task, rcfg = self.hand, self.task, self.cfg.reward
+        gather = [self.ids.dadr]
+        if task is not None:
+            gather.append(self.ids.obj_dadr + np.arange(6))
+        self._vel_gather = np.concatenate(gather).astype(int)
+        self._omega = (R.proximity_weights(self.bank.tip_surface_m, rcfg.contact_near_m,
+                                           rcfg.contact_far_m) if task is not None else None)
+        self._last_row = self.bank.offset + self.bank.length - 1
+        self._phase_den = np.maximum(self.bank.length - 1, 1)
+        n_pts = self.bank.points.shape[1]
+        self._obs_points = np.r_[0, np.arange(n_pts)[self.bank.slices["tips"]],
+                                 [n_pts - 1] if task is not None else []].astype(int)
+        self._obs_ref_points = np.ascontiguousarray(self.bank.points[:, self._obs_points])
+        self._obs_ref_rot2 = np.ascontiguousarray(self.bank.rots[..., :2])
+        self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual, rcfg.terms)
+        kernel_terms = [t for t in self.terms if t != "contact"]
+        self._alpha = np.array([rcfg.terms[t].alpha for t in kernel_terms])
+        self._weight = np.array([rcfg.terms[t].weight for t in kernel_terms])
+        order = ["wrist_pos", "wrist_rot", *[f"tip_{f}" for f in hand.fingers], "level1",
+                 "level2", "wrist_linvel", "wrist_angvel", "joint_vel"]
+        if task is not None:
+            order += ["object_pos", "object_rot", "object_linvel", "object_angvel"]
+        if order != kernel_terms:  # the fused error matrix relies on this column order
+            raise RuntimeError(f"reward term order {kernel_terms} != error columns {order}")
+        self._lookahead = np.array(self.cfg.lookahead)[None]
+        self.error_columns = kernel_terms
+        self.error_index = {name: k for k, name in enumerate(kernel_terms)}
+        self._check_cols, self._check_thr, self._check_why = thresholds(
+            kernel_terms, self.cfg.termination)
+        self._fused_error_maps()
 
     def _block_sizes(self) -> list[tuple[str, int]]:
         nj, nt, k = len(self.hand.joint_names), len(self.hand.fingers), len(self.cfg.lookahead)
@@ -426,7 +266,7 @@ class TrackingCore:
 
     @property
     def task_object_index(self) -> int:
-        return [o.name for o in self.task.objects].index(self.task.manipulated.name)
+        return self.scene.task_object_index
 
     def _randomized_ids(self) -> dict[str, np.ndarray]:
         hand_geoms, obj_geoms = [], []
@@ -452,6 +292,13 @@ class TrackingCore:
         # the data (time 0) mid-step, so less time has passed than the step's substeps.
         return self.time < t_before + self.dt - 0.5 * self.dt / self.substeps
 
+    def _unsafe(self) -> np.ndarray:
+        """(n,) True where the state is non-finite or some dof moves faster than max_speed."""
+        speed = np.abs(self.qvel)
+        with np.errstate(invalid="ignore"):
+            fast = ~(speed <= self.cfg.max_speed).all(1)  # NaN compares False: counted
+        return fast | ~np.isfinite(self.qpos).all(1)
+
     def render_data(self, i: int = 0) -> mujoco.MjData:
         """An ``MjData`` holding copy ``i``'s current state (for rendering and inspection)."""
         if self._render_data is None:
@@ -463,8 +310,17 @@ class TrackingCore:
 
     def step(self, action: np.ndarray) -> dict[str, Any]:
         """Apply actions (n, nu) in [-1, 1]; returns the batch's rewards, flags and errors."""
-        action = np.asarray(action, dtype=float).reshape(self.n, -1)
+        action = np.asarray(action, dtype=float)
+        if action.size != self.n * self.model.nu:
+            raise ValueError(f"action: expected {self.n} x {self.model.nu} values (copies x "
+                             f"actuators), got shape {action.shape}")
+        action = action.reshape(self.n, -1)
+        if not np.isfinite(action).all():
+            bad = np.argwhere(~np.isfinite(action))[0]
+            raise ValueError(f"non-finite action {action[tuple(bad)]} (copy {bad[0]}, actuator "
+                             f"{bad[1]}); actions must be finite, in [-1, 1]")
         diverged = self.physics(self.ctrl_from_action(action))
+        diverged |= self._unsafe()
         self.last_action = action
         self.frame += 1
         self.steps += 1
@@ -475,10 +331,12 @@ class TrackingCore:
         terms = R.kernels(errors, self._alpha, self._weight)
         if self.task is not None:
             omega = self._omega[g]
-            terms = np.concatenate([terms, R.contact_reward(s["tip_force"], omega)[:, None]], 1)
+            contact = R.contact_reward(s["tip_force"], omega, self.cfg.reward.terms["contact"],
+                                       self.cfg.reward.contact_eps)
+            terms = np.concatenate([terms, contact[:, None]], 1)
         reward = np.where(diverged, 0.0, terms.sum(1))
         factor = np.where(self.eval_mode, 1.0, self.curriculum_factor())
-        armed = self.steps >= GRACE_STEPS
+        armed = self.steps >= self.cfg.termination.grace_steps
         checked = errors[:, self._check_cols]
         over = exceeded(checked, self._check_thr, factor)
         over_eval = over if (factor == 1.0).all() else exceeded(checked, self._check_thr, 1.0)
@@ -561,7 +419,7 @@ class TrackingCore:
         dist = np.sqrt(np.einsum("npi,npi->np", dp, dp))
         dv = np.abs(s["vel"] - b.vel[g])
         ang = np.empty((self.n, self._map_rot.shape[0]))
-        ang[:, 0] = _angle(s["rots"][:, 0], b.rots[g, 0])
+        ang[:, 0] = matrix_angle(s["rots"][:, 0], b.rots[g, 0])
         if self.task is not None:
             ang[:, 1] = object_rotation_error(s["rots"][:, 1], b.rots[g, 1], self.symmetry)
         # einsum's own loops, not BLAS: a row's result must not depend on the batch size
@@ -600,11 +458,11 @@ class TrackingCore:
                 ref_pts[:, :, -1].reshape(n, -1),
                 rel[:, :, 1].reshape(n, -1),
             ]
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        obs = np.concatenate(parts, axis=1)
+        lim = self.cfg.obs_limit
+        # NaN -> 0 and clipping only matter for a diverged copy (terminated on this step)
+        return np.nan_to_num(_clip(obs, -lim, lim), nan=0.0).astype(np.float32)
 
     def close(self) -> None:
         self._render_data = None
 
-
-def with_overrides(config: CoreConfig, **kwargs) -> CoreConfig:
-    return replace(config, **kwargs)

@@ -36,6 +36,8 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
                  = None, seed: int = 0, randomize: bool = False, video: str | None = None,
                  **make_kwargs: Any) -> EvalRow:
     """Roll ``episodes`` episodes of ``env_id`` from frame 0 (see the module docstring)."""
+    if not (isinstance(episodes, int | np.integer) and episodes >= 1):
+        raise ValueError(f"episodes: expected an integer >= 1, got {episodes!r}")
     import gymnasium as gym
 
     import v2p_envs  # noqa: F401  (registers the ids)
@@ -95,22 +97,14 @@ def _is_residual(env: Any) -> bool:
 
 def _write_video(path: str, frames: list[np.ndarray], fps: int) -> None:
     """mp4 via imageio-ffmpeg, written to a temporary name and renamed (atomic)."""
-    import os
-    from pathlib import Path
-
     import imageio.v2 as imageio
 
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.stem}.tmp{target.suffix}")
-    try:
-        with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7,
-                                macro_block_size=8) as writer:
-            for frame in frames:
-                writer.append_data(frame)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
+    from ..io import atomic_path
+
+    with atomic_path(path) as tmp, imageio.get_writer(
+            tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as writer:
+        for frame in frames:
+            writer.append_data(frame)
 
 
 def rows_to_markdown(rows: list[EvalRow]) -> str:

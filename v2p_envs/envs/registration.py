@@ -52,7 +52,7 @@ def make_env(action_mode: str = "absolute", base: Any = "reference",
 
 
 def register_envs() -> None:
-    """Register all ids with gymnasium (idempotent; also the ``gymnasium.envs`` plugin hook)."""
+    """Register all ids with gymnasium (idempotent; called by ``import v2p_envs``)."""
     for env_id, kwargs in env_table().items():
         if env_id in gym.registry:
             continue

@@ -12,12 +12,17 @@ distance over that level's keypoints. The contact term (residual stage only) is
 contact force between fingertip ``i`` and the object (the table's "fingertip normal force"; a
 vector sum over fingers would cancel opposing fingers, i.e. punish a good grasp) and ``omega_i``
 a proximity weight from the reference: 1 when the reference fingertip is within
-``CONTACT_NEAR_M`` of the object surface, falling linearly to 0 at ``CONTACT_FAR_M``.
+``contact_near_m`` of the object surface, falling linearly to 0 at ``contact_far_m``.
+
+The scales, weights and contact distances live in :class:`RewardConfig` (a field of
+:class:`~v2p_envs.envs.core.CoreConfig`), whose defaults are the paper's table; the functions
+here take them as arguments and hold no weights of their own.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -51,9 +56,17 @@ REWARD_TABLE: dict[str, Term] = {
     "object_angvel": Term(1.0, 0.10, "residual"),
     "contact": Term(1.0, 1.00, "residual"),
 }
-CONTACT_EPS = 1e-6
-CONTACT_NEAR_M = 0.01
-CONTACT_FAR_M = 0.03
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The reward's scales and weights (``terms``, default the paper's table) and the contact
+    term's proximity weighting and epsilon. Override with ``dataclasses.replace``."""
+
+    terms: Mapping[str, Term] = field(default_factory=lambda: dict(REWARD_TABLE))
+    contact_near_m: float = 0.01
+    contact_far_m: float = 0.03
+    contact_eps: float = 1e-6
 
 
 def kernel(error: np.ndarray, term: Term) -> np.ndarray:
@@ -61,23 +74,24 @@ def kernel(error: np.ndarray, term: Term) -> np.ndarray:
     return term.weight * np.exp(-term.alpha * error)
 
 
-def contact_reward(tip_force: np.ndarray, omega: np.ndarray, term: Term = REWARD_TABLE["contact"]
+def contact_reward(tip_force: np.ndarray, omega: np.ndarray, term: Term, eps: float
                    ) -> np.ndarray:
     """``w exp(-alpha / (sum_i omega_i F_i + eps))`` for forces (N, n_tips) >= 0."""
     total = (omega * tip_force).sum(-1)
-    return term.weight * np.exp(-term.alpha / (total + CONTACT_EPS))
+    return term.weight * np.exp(-term.alpha / (total + eps))
 
 
-def proximity_weights(tip_surface_distance_m: np.ndarray) -> np.ndarray:
-    """omega in [0, 1]: 1 within CONTACT_NEAR_M of the surface, 0 beyond CONTACT_FAR_M."""
-    span = CONTACT_FAR_M - CONTACT_NEAR_M
-    return np.clip((CONTACT_FAR_M - tip_surface_distance_m) / span, 0.0, 1.0)
+def proximity_weights(tip_surface_distance_m: np.ndarray, near_m: float, far_m: float
+                      ) -> np.ndarray:
+    """omega in [0, 1]: 1 within ``near_m`` of the surface, 0 beyond ``far_m``."""
+    return np.clip((far_m - tip_surface_distance_m) / (far_m - near_m), 0.0, 1.0)
 
 
-def terms_for(fingers: tuple[str, ...], residual: bool) -> tuple[str, ...]:
+def terms_for(fingers: tuple[str, ...], residual: bool,
+              table: Mapping[str, Term] = REWARD_TABLE) -> tuple[str, ...]:
     """The active term names for a hand's fingers and stage (4-finger hands drop tip_little)."""
     out = []
-    for key, term in REWARD_TABLE.items():
+    for key, term in table.items():
         if key.startswith("tip_") and key[4:] not in fingers:
             continue
         if term.stage == "residual" and not residual:

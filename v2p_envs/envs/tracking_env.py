@@ -8,8 +8,8 @@ hand-table the hand's value: the paper's Isaac Gym values average instead, see t
 
 Control: one step per reference frame (``control_decimation`` > 1 interpolates the reference),
 ``substeps`` physics steps of ~2 ms each. Action in [-1, 1]^nu: position-actuator targets, the
-wrist's x, y, z mapped to a world box (``core.WRIST_POS_LO/HI``), its three Euler hinges to
-+-``core.WRIST_ROT_LIMIT`` rad, each finger actuator to its control (joint) range.
+wrist's x, y, z mapped to a world box (``sim.tracking_scene.WRIST_POS_LO/HI``), its three
+Euler hinges to +-``WRIST_ROT_LIMIT`` rad, each finger actuator to its control (joint) range.
 
 Observation (flat float32; ``env.unwrapped.obs_blocks`` lists (name, size) in order):
 ``joint_pos, joint_vel`` (hand joints), ``wrist_pos (3), wrist_rot6 (6)`` (first two columns of
@@ -108,8 +108,8 @@ class TrackingEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}
         nu = self.core.model.nu
         self.action_space = gym.spaces.Box(-1.0, 1.0, (nu,), np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.core.obs_dim,),
-                                                np.float32)
+        lim = self.core.cfg.obs_limit  # observations are clipped to it (the core's docstring)
+        self.observation_space = gym.spaces.Box(-lim, lim, (self.core.obs_dim,), np.float32)
         self._renderer = None
 
     @property
@@ -142,9 +142,11 @@ class TrackingEnv(gym.Env):
     def step(self, action: np.ndarray):
         action = np.asarray(action, dtype=float)
         if action.shape != self.action_space.shape:
-            raise ValueError(f"action shape {action.shape} != {self.action_space.shape}")
+            raise ValueError(f"action: expected shape {self.action_space.shape}, got "
+                             f"{action.shape}")
         if not np.isfinite(action).all():
-            raise ValueError("action contains NaN or inf")
+            raise ValueError("action: expected finite values, got NaN/inf at index "
+                             f"{int(np.flatnonzero(~np.isfinite(action))[0])}")
         out = self.core.step(action[None])
         obs = self.core.observe(out["state"], out["g"])[0]
         return (obs, float(out["reward"][0]), bool(out["terminated"][0]),

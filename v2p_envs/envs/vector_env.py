@@ -52,7 +52,8 @@ class TrackingVectorEnv(VectorEnv):
         nu = self.core.model.nu
         dim = self.core.obs_dim + (nu if self.residual else 0)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (nu,), np.float32)
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        lim = self.core.cfg.obs_limit  # observations are clipped to it (the core's docstring)
+        self.single_observation_space = gym.spaces.Box(-lim, lim, (dim,), np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}
@@ -93,9 +94,14 @@ class TrackingVectorEnv(VectorEnv):
                                  "_frame": np.ones(self.num_envs, bool)}
 
     def step(self, actions: np.ndarray):
-        actions = np.asarray(actions, dtype=float).reshape(self.num_envs, -1)
+        actions = np.asarray(actions, dtype=float)
+        if actions.shape != self.action_space.shape:
+            raise ValueError(f"actions: expected shape {self.action_space.shape}, got "
+                             f"{actions.shape}")
         if not np.isfinite(actions).all():
-            raise ValueError("actions contain NaN or inf")
+            bad = np.argwhere(~np.isfinite(actions))[0]
+            raise ValueError(f"actions: expected finite values, got NaN/inf (env {bad[0]}, "
+                             f"actuator {bad[1]})")
         if self.residual:
             actions = np.clip(self._base_action + self.scale * actions, -1.0, 1.0)
         out = self.core.step(actions)

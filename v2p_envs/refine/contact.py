@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import median_filter
 
+from ..runs import mask_runs
+
 
 @dataclass(frozen=True)
 class ContactRule:
@@ -64,12 +66,6 @@ SEED_RULE = ContactRule(on_m=0.015, off_m=0.025)  # before the global stage (res
 FINAL_RULE = ContactRule(on_m=0.008, off_m=0.015, max_gap=12)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) of the True runs of a boolean (T,) array."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
-
-
 def _hysteresis(x: np.ndarray, on: float, off: float) -> np.ndarray:
     out = np.zeros(x.shape, dtype=bool)
     state = False
@@ -89,10 +85,10 @@ def contact_flags(pad_distance: np.ndarray, rule: ContactRule) -> np.ndarray:
     flags = np.stack([_hysteresis(d[:, f], rule.on_m, rule.off_m) for f in range(5)], axis=1)
     for f in range(5):
         col = flags[:, f]
-        for a, b in _runs(~col):  # fill short gaps inside a contact
+        for a, b in mask_runs(~col):  # fill short gaps inside a contact
             if 0 < a and b < len(col) and b - a <= rule.max_gap:
                 col[a:b] = True
-        for a, b in _runs(col):
+        for a, b in mask_runs(col):
             if b - a < rule.min_frames:
                 col[a:b] = False
     frames = flags.sum(axis=1) >= max(rule.min_fingers, 1)
@@ -113,7 +109,7 @@ def prealign_scale(pad_distance_at: Any, scales: np.ndarray, band_m: float, tie:
 
 def frame_runs(frames: np.ndarray) -> list[list[int]]:
     """[start, stop) intervals of a boolean (T,) frame mask, as JSON-friendly lists."""
-    return [[a, b] for a, b in _runs(np.asarray(frames, dtype=bool))]
+    return [[a, b] for a, b in mask_runs(np.asarray(frames, dtype=bool))]
 
 
 def nearest_contact(frames: np.ndarray) -> np.ndarray:

@@ -153,6 +153,17 @@ def _detect(model: HandObjectModel, state: HandState, rule: ContactRule
     return flags, used
 
 
+def detect_contacts(demo: HumanDemo, config: GeometricConfig | None = None) -> np.ndarray:
+    """Per-finger contact flags (T, 5) of ``demo`` as it is (no alignment): C1's final contact
+    rule on the fingertip pads' signed distances to the manipulated object, widened (x2, x3)
+    when it finds no contact frame. What the "w/o C1" ablation uses for its squeeze phase."""
+    _check_input(demo)
+    cfg = config or GeometricConfig()
+    with _torch_threads(1):
+        model = HandObjectModel(demo, cfg.spacing_m)
+        return _detect(model, HandState.of(demo), cfg.contact_rule)[0]
+
+
 def _rows(state: HandState, idx: np.ndarray) -> HandState:
     return HandState(state.hand_pose[idx], state.wrist_rot[idx], state.wrist_pos[idx])
 
@@ -256,9 +267,15 @@ def _refine(raw: HumanDemo, cfg: GeometricConfig, raw_file_sha256: str | None) -
     state0 = HandState.of(raw)
     info.update(scale_pivot=model.pivot, object=raw.object_names[model.object_index])
     if not cfg.stages:  # the ablation "w/o C1" (the object track is perception's, kept)
-        contact = np.zeros((raw.n_frames, 5), dtype=bool)
-        info["skipped"] = "C1 disabled (stages=())"
-        demo = raw.replace(source="refined").with_history(STAGE_NAME, **info)
+        # the geometry is left as estimated, but the contact flags (which the squeeze phase
+        # and C2 need) come from C1's rule on it, as for every other variant
+        contact, rule = _detect(model, state0, cfg.contact_rule)
+        info["skipped"] = "C1 disabled (stages=()): contact flags only"
+        info["contact"] = {"rule": rule.as_dict(), "frames": frame_runs(contact.any(1)),
+                           "n_frames": int(contact.any(1).sum())}
+        timings["total_s"] = time.perf_counter() - start
+        info["timings_s"] = timings
+        demo = raw.replace(source="refined", contact=contact).with_history(STAGE_NAME, **info)
         return GeometricResult(demo, contact, contact.any(1), info)
 
     t0 = time.perf_counter()

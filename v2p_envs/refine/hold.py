@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..demo import RobotDemo
+from ..runs import index_runs
 from ..sim.floating_base import wrist_pose_from_qpos, wrist_qpos_from_pose
 
 
@@ -32,12 +33,6 @@ def _matrix(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
     m[:3, :3] = Rotation.from_quat(np.asarray(quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
     m[:3, 3] = pos
     return m
-
-
-def _runs(frames: np.ndarray) -> list[np.ndarray]:
-    if len(frames) == 0:
-        return []
-    return np.split(frames, np.flatnonzero(np.diff(frames) > 1) + 1)
 
 
 def rigid_holds(robot: RobotDemo, k_obj: int, frames: np.ndarray, blend_frames: int = 8,
@@ -52,7 +47,7 @@ def rigid_holds(robot: RobotDemo, k_obj: int, frames: np.ndarray, blend_frames: 
     wrist = [_matrix(*wrist_pose_from_qpos(q[:6])) for q in robot.qpos]
     rel = [np.linalg.inv(o) @ w for o, w in zip(obj, wrist, strict=True)]
     target = {}  # frame -> (new world wrist matrix, weight)
-    runs, kept = [r for r in _runs(np.asarray(frames, int)) if len(r) >= min_frames], []
+    runs, kept = [r for r in index_runs(np.asarray(frames, int)) if len(r) >= min_frames], []
     for run in runs:
         pos = np.median([rel[f][:3, 3] for f in run], axis=0)
         off = np.linalg.norm([rel[f][:3, 3] - pos for f in run], axis=1)

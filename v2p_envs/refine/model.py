@@ -1,7 +1,7 @@
 """The hand-object geometry that the geometric refinement scores: contact pads, collision points,
 the manipulated object's pose and signed distance, and the camera centres.
 
-**Hand points** come from :class:`v2p_envs.synth.hand_geometry.HandGeometry` (the capsule model
+**Hand points** come from :class:`v2p_envs.hand_geometry.HandGeometry` (the capsule model
 that grasp synthesis and the GT checks use), posed by the MANO-convention FK of
 :class:`v2p_envs.human.HumanHand` (batched, torch-differentiable):
 
@@ -55,7 +55,7 @@ class HandObjectModel:
     """
 
     def __init__(self, demo: HumanDemo, spacing_m: float = 0.006) -> None:
-        from v2p_envs.synth.hand_geometry import HandGeometry
+        from v2p_envs.hand_geometry import HandGeometry
 
         torch = _torch()
         if not demo.task:
@@ -183,7 +183,7 @@ def _pivots(demo: HumanDemo) -> tuple[np.ndarray, str]:
     that the monocular-error model assumes when a demo has none."""
     if demo.camera_extrinsics is not None:
         return np.array(demo.camera_extrinsics[:, :3, 3]), "camera_extrinsics"
-    from v2p_envs.synth.noise import fallback_camera_extrinsics
+    from v2p_envs.camera import fallback_camera_extrinsics
 
     centre = fallback_camera_extrinsics()[:3, 3]
     return np.tile(centre, (demo.n_frames, 1)), "fallback_camera"

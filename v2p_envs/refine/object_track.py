@@ -263,8 +263,7 @@ def consolidate_objects(demo: HumanDemo, config: ObjectTrackConfig | None = None
                         ) -> tuple[HumanDemo, dict[str, Any]]:
     """The demo with its object tracks consolidated (module docstring) and the summary."""
     from v2p_envs.objects import get_object
-    from v2p_envs.synth.noise import manipulated_object_index
-    from v2p_envs.tasks import get_task
+    from v2p_envs.tasks import get_task, manipulated_object_index
 
     cfg = config or ObjectTrackConfig()
     if demo.object_pose is None or demo.n_objects == 0:

@@ -43,9 +43,10 @@ from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
 from ..demo import RobotDemo
+from ..runs import index_runs
 from ..sim.floating_base import wrist_pose_from_qpos, wrist_qpos_from_pose
 from .force_closure import ForceClosureConfig, GraspModel, repair_frame
-from .stability import StabilityConfig, _core, validate
+from .stability import StabilityConfig, stability_scene, validate
 
 
 @dataclass(frozen=True)
@@ -78,13 +79,6 @@ class PhysicalConfig:
     # UseBrush-XHand at 8 of 219 steps (95 when cleared below 5 mm)
     table_tolerance_m: float = 0.010
     table_clear_m: float = 0.005
-
-
-def _runs(frames: np.ndarray) -> list[np.ndarray]:
-    if len(frames) == 0:
-        return []
-    cuts = np.flatnonzero(np.diff(frames) > 1) + 1
-    return np.split(frames, cuts)
 
 
 def _pose(pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
@@ -130,7 +124,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
                         f"{type(robot).__name__}; retarget a HumanDemo first")
     cfg = config or PhysicalConfig()
     t0 = time.perf_counter()
-    core = _core(robot)
+    core = stability_scene(robot)
     sims: dict = {}  # stability results by frame state: only changed frames are re-simulated
     task = get_task(robot.task)
     k_obj = list(robot.object_names).index(task.manipulated.name)
@@ -159,7 +153,7 @@ def refine_physical(robot: RobotDemo, config: PhysicalConfig | None = None,
     delta_joint = np.zeros((n_t, n_x - 6))
     weight = np.zeros(n_t)  # 1 inside a repaired run, ramps outside
     repairs = []
-    runs = _runs(checked.unstable_frames)
+    runs = index_runs(checked.unstable_frames)
     keyframes = [np.unique(np.append(r[:: cfg.keyframe_stride], r[-1])) for r in runs]
     bar = tqdm(total=sum(len(k) for k in keyframes), desc=f"C2 {robot.task}/{robot.hand}",
                disable=not progress)
@@ -296,7 +290,7 @@ def _adapt_squeeze(robot: RobotDemo, report: object, cfg: PhysicalConfig, core: 
     frames, n_t = report.contact_frames, robot.n_frames
     offset = robot.control_qpos - robot.qpos
     target, info = robot.control_qpos.copy(), []
-    for run in _runs(frames):
+    for run in index_runs(frames):
         rows = np.isin(frames, run)
         held = int(report.stable[rows].sum())
         if held >= cfg.squeeze_min_held * len(run):
@@ -344,7 +338,7 @@ def _held_within(robot: RobotDemo, run: np.ndarray, cfg: PhysicalConfig, core: o
 def _inside_wrist_box(robot: RobotDemo, original: RobotDemo) -> RobotDemo:
     """C2 never moves a wrist further out of the environments' wrist action box than its input
     was: each position is clipped to the box, widened to the input's own position."""
-    from ..envs.core import WRIST_POS_HI, WRIST_POS_LO
+    from ..sim.tracking_scene import WRIST_POS_HI, WRIST_POS_LO
 
     qpos, target = robot.qpos.copy(), robot.control_qpos.copy()
     for new, old in ((qpos, original.qpos), (target, original.control_qpos)):
@@ -424,7 +418,7 @@ def _seat_compensated(robot: RobotDemo, report: object, k_obj: int,
         deltas[i] = np.concatenate([Rotation.from_matrix(d[:3, :3]).as_rotvec(), d[:3, 3]])
     qpos, target = robot.qpos.copy(), robot.control_qpos.copy()
     n_t = robot.n_frames
-    for run in _runs(frames):
+    for run in index_runs(frames):
         sel = np.isin(frames, run)
         dr = median_filter(deltas[sel], size=(min(cfg.seat_filter, int(sel.sum())), 1),
                            mode="nearest")

@@ -2,7 +2,7 @@
 Markdown report, and a PNG overlay of a few frames.
 
 Figures (:func:`geometry_metrics`, millimetres) are measured independently of the optimiser: the
-hand's capsules (:class:`~v2p_envs.synth.hand_geometry.HandGeometry`) sampled every 1 mm along
+hand's capsules (:class:`~v2p_envs.hand_geometry.HandGeometry`) sampled every 1 mm along
 their axes against the manipulated object's own numpy ``ObjectDef.signed_distance`` at the demo's
 object pose. ``max/mean_penetration_mm``: the deepest capsule penetration per frame, max / mean
 over all frames; ``contact_tip_distance_mean/max_mm``: ``|signed distance|`` of the contact
@@ -44,8 +44,8 @@ def _posed_capsules(demo: HumanDemo) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """World capsule ends (T, C, 3) x 2, radii (C,) and pads (T, 5, 3) of the demo's hand."""
     import torch
 
+    from v2p_envs.hand_geometry import HandGeometry
     from v2p_envs.human import HumanHand, mirror_hand_pose, mirror_points, mirror_wrist_rot
-    from v2p_envs.synth.hand_geometry import HandGeometry
 
     geo = HandGeometry(HumanHand("right", use_env=False), np.asarray(demo.hand_shape))
     theta = np.array(demo.hand_pose)
@@ -98,9 +98,9 @@ def _wrist_in_object(demo: HumanDemo, k: np.ndarray) -> np.ndarray:
 
 def relative_error(demo: HumanDemo, gt: HumanDemo) -> np.ndarray:
     """Per-frame hand-object relative wrist error (T,), metres: the wrist in the frame of the
-    manipulated object (:func:`~v2p_envs.synth.noise.manipulated_object_index`, as
+    manipulated object (:func:`~v2p_envs.tasks.manipulated_object_index`, as
     :func:`~v2p_envs.synth.noise.estimate_errors`)."""
-    from ..synth.noise import manipulated_object_index
+    from ..tasks import manipulated_object_index
 
     k = manipulated_object_index(gt)
     return np.linalg.norm(_wrist_in_object(demo, k) - _wrist_in_object(gt, k), axis=-1)
@@ -194,51 +194,22 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def write_report(rows: Sequence[Mapping[str, Any]], folder: Path, stem: str = "refine_report",
                  extra: Mapping[str, Any] | None = None) -> tuple[Path, Path]:
     """``<stem>.json`` and ``<stem>.md`` in ``folder`` (atomic writes)."""
-    from v2p_envs.synth.build import write_json
+    from v2p_envs.io import jsonable, write_json, write_text
 
     folder = Path(folder)
     data = {"stage": "geometric", "targets": TARGETS, "tasks": list(rows), **(extra or {})}
-    js = write_json(folder / f"{stem}.json", _jsonable(data))
+    js = write_json(folder / f"{stem}.json", jsonable(data))
     text = ["# Geometric refinement (C1): raw -> refined, against ground truth", "",
             "Figures as defined in `v2p_envs/refine/report.py`; `x -> y` is raw -> refined. "
             "Targets: max penetration <= 3 mm, mean tip-surface distance in F_c <= 3 mm, "
             "relative error reduced >= 50 %, <= 10 s per 300 frames.", "",
             markdown_table(rows), ""]
     md = folder / f"{stem}.md"
-    _atomic_text(md, "\n".join(text))
+    write_text(md, "\n".join(text))
     return js, md
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    import os
-    import tempfile
-
-    from v2p_envs.demo import _FILE_MODE
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.chmod(tmp, _FILE_MODE)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # --------------------------------------------------------------------------- picture

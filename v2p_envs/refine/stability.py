@@ -31,7 +31,10 @@ import mujoco
 import numpy as np
 
 from ..demo import RobotDemo
+from ..rotations import object_rotation_error
 from ..sim.replay import reference_controls
+from ..sim.tracking_scene import TrackingScene, TrackingSceneConfig
+from ..tasks import SUCCESS_POS_M, SUCCESS_ROT_RAD
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -39,8 +42,8 @@ _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 @dataclass(frozen=True)
 class StabilityConfig:
     seat_s: float = 0.2
-    seat_pos_m: float = 0.02
-    seat_rot_rad: float = float(np.deg2rad(30.0))
+    seat_pos_m: float = SUCCESS_POS_M
+    seat_rot_rad: float = SUCCESS_ROT_RAD
     horizon_s: float = 0.3
     tol_pos_m: float = 0.005
     tol_rot_rad: float = float(np.deg2rad(5.0))
@@ -77,26 +80,29 @@ class StabilityReport:
                     self.stable) and self.seat_pos_m is not None else 0.0}
 
 
-def _core(robot: RobotDemo):
-    from ..envs.core import CoreConfig, TrackingCore
+def stability_scene(robot: RobotDemo) -> TrackingScene:
+    """The residual stage's tracking scene of ``robot`` (its physics, friction and wrist gains),
+    with PD targets held without velocity feed-forward (every check starts at rest)."""
     from ..hands import load_hand
     from ..tasks import get_task
 
     hand = load_hand(robot.hand, side=robot.side)
-    cfg = CoreConfig(randomization=None, velocity_feedforward=False)
-    return TrackingCore(hand, [robot], get_task(robot.task), n=1, config=cfg)
+    return TrackingScene(hand, [robot], get_task(robot.task),
+                         TrackingSceneConfig(velocity_feedforward=False))
 
 
 def contact_frames(robot: RobotDemo, config: StabilityConfig | None = None,
-                   core: object | None = None) -> np.ndarray:
+                   core: TrackingScene | None = None) -> np.ndarray:
+    """Frames where at least ``min_tips`` reference fingertips are within ``contact_m`` of the
+    object's surface."""
     cfg = config or StabilityConfig()
-    core = core or _core(robot)
+    core = core or stability_scene(robot)
     near = core.bank.tip_surface_m <= cfg.contact_m
     return np.flatnonzero(near.sum(1) >= cfg.min_tips)
 
 
 def validate(robot: RobotDemo, config: StabilityConfig | None = None,
-             frames: np.ndarray | None = None, core: object | None = None,
+             frames: np.ndarray | None = None, core: TrackingScene | None = None,
              cache: dict | None = None) -> StabilityReport:
     """Check the stability of ``frames`` (default: the contact frames) of ``robot``.
 
@@ -106,10 +112,8 @@ def validate(robot: RobotDemo, config: StabilityConfig | None = None,
     simulated again; C2 re-validates a demo after each change to a few of its frames."""
     from mujoco import rollout
 
-    from ..envs.core import object_rotation_error
-
     cfg = config or StabilityConfig()
-    core = core or _core(robot)
+    core = core or stability_scene(robot)
     frames = contact_frames(robot, cfg, core) if frames is None else np.asarray(frames, int)
     if len(frames) == 0:
         empty = np.zeros(0)

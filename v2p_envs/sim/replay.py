@@ -26,6 +26,7 @@ import numpy as np
 
 from ..demo import RobotDemo
 from ..rotations import geodesic_angle
+from ..tasks import SUCCESS_POS_M, SUCCESS_ROT_RAD
 from .scene import SceneConfig, build_scene
 
 
@@ -38,8 +39,8 @@ class ReplayConfig:
     object_friction: float = 2.0
     settle_steps: int = 0  # physics steps at frame 0 before the replay starts
     velocity_feedforward: bool = True  # lead targets by (damping / kp) * reference velocity
-    tolerance_pos_m: float = 0.02
-    tolerance_rot_rad: float = float(np.deg2rad(30.0))
+    tolerance_pos_m: float = SUCCESS_POS_M
+    tolerance_rot_rad: float = SUCCESS_ROT_RAD
     scene: SceneConfig = field(default_factory=SceneConfig)  # its timestep is set per replay
 
 

@@ -8,10 +8,24 @@ otherwise), so the table's 0.1 only matters against geoms whose own friction is 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+
+_MUJOCO_LOG = logging.getLogger("v2p_envs.mujoco")
+
+
+def _route_mujoco_warnings() -> None:
+    """MuJoCo's default warning handler appends to ``MUJOCO_LOG.TXT`` in the working directory;
+    send its warnings (a diverging simulation, mostly) to Python logging instead, unless the
+    user installed a handler of their own."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(lambda msg: _MUJOCO_LOG.warning("MuJoCo: %s", msg))
+
+
+_route_mujoco_warnings()
 
 
 @dataclass(frozen=True)

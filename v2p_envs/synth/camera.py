@@ -28,6 +28,7 @@ from typing import Literal
 import numpy as np
 
 from v2p_envs import rotations
+from v2p_envs.camera import look_at_extrinsic
 
 RigKind = Literal["static", "ego"]
 RIG_KINDS: tuple[str, ...] = ("static", "ego")
@@ -84,29 +85,6 @@ def fovy_deg(K: np.ndarray, size: tuple[int, int]) -> float:
     if not (np.isclose(K[0, 0], K[1, 1]) and K[0, 1] == 0.0 and centred):
         raise ValueError(f"K must have fx == fy, no skew and a centred principal point: {K}")
     return float(np.degrees(2.0 * np.arctan(0.5 * height / K[1, 1])))
-
-
-def look_at_extrinsic(
-    eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-) -> np.ndarray:
-    """World-from-camera (..., 4, 4), OpenCV convention: at ``eye`` (..., 3) looking at
-    ``target`` (..., 3), image 'up' (-y) towards world ``up`` (z by default)."""
-    eye, target = np.asarray(eye, dtype=float), np.asarray(target, dtype=float)
-    fwd = _unit(target - eye)
-    right = np.cross(fwd, np.asarray(up, dtype=float))
-    if (np.linalg.norm(right, axis=-1) < 1e-6).any():
-        raise ValueError("look_at: the viewing direction is parallel to 'up'")
-    right = _unit(right)
-    down = np.cross(fwd, right)
-    out = np.zeros((*fwd.shape[:-1], 4, 4))
-    out[..., :3, :3] = np.stack([right, down, fwd], axis=-1)  # columns: camera axes in world
-    out[..., :3, 3] = eye
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def _sines(

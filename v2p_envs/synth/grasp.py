@@ -1,11 +1,13 @@
 """Grasp synthesis: a MANO-convention hand pose that holds a task object, in the object frame.
 
-:func:`synthesize_grasp` optimises the 22 Arti-MANO hinge angles (:mod:`.hand_geometry`, inside
-their limits by projection), the wrist rotation and the wrist position with Adam on a smooth
-penalty objective (all distance terms in millimetres, squared):
+:func:`synthesize_grasp` optimises the 22 Arti-MANO hinge angles
+(:mod:`~v2p_envs.hand_geometry`, inside their limits by projection), the wrist rotation and
+the wrist position with Adam on a smooth penalty objective (all distance terms in
+millimetres, squared):
 
-* *contact*: each contact finger's pad (:mod:`.hand_geometry`) at signed distance ``-squeeze_m``;
-  for power and handle grasps a weak one-sided pull of the palm points onto the surface;
+* *contact*: each contact finger's pad (:mod:`~v2p_envs.hand_geometry`) at signed distance
+  ``-squeeze_m``; for power and handle grasps a weak one-sided pull of the palm points onto
+  the surface;
 * *envelop* (power grasps of the tasks in ``_TASK_ENVELOP``): a strong palm pull and the thumb
   opposing the fingers (its pad's surface normal against their mean normal), a hollow object
   wrapped on its outside (:func:`solid_hull`, a mug's handle kept as an obstacle); with *thumb on
@@ -13,8 +15,8 @@ penalty objective (all distance terms in millimetres, squared):
   the filled outside, without the opposition term;
 * *wrap* (``_TASK_WRAP``): every finger phalanx pulled onto the surface, one-sided;
 * *penetration*: every capsule axis sample's ``sdf - radius`` below 0 (torch analytic SDF of the
-  object's primitives, :class:`~.hand_geometry.ObjectSDF`), heavily weighted; likewise the table
-  plane (z = 0 of the world with the object at rest) when a table pose is given;
+  object's primitives, :class:`~v2p_envs.hand_geometry.ObjectSDF`), heavily weighted; likewise
+  the table plane (z = 0 of the world with the object at rest) when a table pose is given;
 * *approach*: the wrist on the approach side of the grasp site, and the palm facing the object
   against the approach direction (handle grasps: the fingers pointing against it), free within
   :data:`APPROACH_TOLERANCE_RAD`;
@@ -38,9 +40,7 @@ from typing import Any
 import numpy as np
 
 from v2p_envs import rotations
-from v2p_envs.human import FINGERS
-from v2p_envs.objects import get_object
-from v2p_envs.synth.hand_geometry import (
+from v2p_envs.hand_geometry import (
     HINGE_LIMITS,
     HandGeometry,
     ObjectSDF,
@@ -49,6 +49,8 @@ from v2p_envs.synth.hand_geometry import (
     evaluate_pose,
     hinges_to_pose,
 )
+from v2p_envs.human import FINGERS
+from v2p_envs.objects import get_object
 from v2p_envs.tasks import get_task
 
 GRASP_FINGERS: dict[str, tuple[str, ...]] = {
@@ -166,7 +168,7 @@ class Grasp:
     """A synthesized grasp, object frame (metres, radians).
 
     hand_pose (15, 3): MANO θ, MANO joint order; hinges (22,): the Arti-MANO hinge angles it
-    came from (:mod:`.hand_geometry`); wrist_rot (3, 3) / wrist_pos (3,): the wrist joint's
+    came from (:mod:`~v2p_envs.hand_geometry`); wrist_rot (3, 3) / wrist_pos (3,): the wrist joint's
     frame as in ``HumanHand``; hand_shape (10,): β; keypoints (21, 3); approach_dir (3,): unit,
     from the object towards where the hand came from; world_from_object (4, 4) or None: the
     object pose whose table (world z = 0) was an obstacle; obstacles: fixed supports the object

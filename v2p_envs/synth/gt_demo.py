@@ -22,8 +22,9 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..demo import HumanDemo
 from ..human import FINGERS, HumanHand
+from ..squeeze import min_jerk
 from ..tasks import get_task
-from .task_motion import GRASP_S, RELEASE_LAG, min_jerk, object_path
+from .task_motion import GRASP_S, RELEASE_LAG, object_path
 
 WRIST_LEAD = 0.7  # fraction of the closure in which the wrist reaches the grasp
 
@@ -61,8 +62,8 @@ def _phase_weights(phase: tuple[str, ...], name: str) -> tuple[np.ndarray, np.nd
 def build_gt_demo(task: str, rng: np.random.Generator, grasp: object | None = None,
                   config: SynthConfig | None = None) -> HumanDemo:
     """The GT HumanDemo of ``task``: grasp synthesis (seeded by ``rng``) + scripted motion."""
+    from ..hand_geometry import hinges_to_pose
     from .grasp import closure_path, pregrasp, synthesize_task_grasp
-    from .hand_geometry import hinges_to_pose
 
     cfg = config or SynthConfig()
     spec = get_task(task)

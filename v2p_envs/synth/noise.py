@@ -36,12 +36,11 @@ from typing import Any
 import numpy as np
 
 from v2p_envs import rotations
+from v2p_envs.camera import fallback_camera_extrinsics
 from v2p_envs.demo import HumanDemo
 from v2p_envs.human import HumanHand
+from v2p_envs.tasks import manipulated_object_index
 
-# Same pose as the ``static`` rig of v2p_envs.synth.camera (the scene's ``front`` camera).
-FALLBACK_CAMERA_EYE_M = (0.1, -0.5, 0.33)  # = synth.camera.STATIC_EYE_M
-FALLBACK_CAMERA_TARGET_M = (0.0, 0.0, 0.03)
 FAILURE_THRESHOLD_M = 0.05  # the paper's FR threshold: ADD-S error > 5 cm is a tracking failure
 OBJECT_ERROR_KEYS = tuple(
     "object_pos_err_mean_mm object_pos_err_max_mm object_rot_err_mean_rad object_rot_err_max_rad "
@@ -123,14 +122,6 @@ class NoiseParams:
             raise ValueError("jump_frames and drop_frames must be at least 1 frame long")
         if self.object_drift_time_s <= 0:
             raise ValueError("NoiseParams.object_drift_time_s must be > 0")
-
-
-def fallback_camera_extrinsics() -> np.ndarray:
-    """World-from-camera (4, 4), OpenCV axes: the static rig of :mod:`v2p_envs.synth.camera`
-    (eye ``FALLBACK_CAMERA_EYE_M`` looking at ``FALLBACK_CAMERA_TARGET_M``, world z up)."""
-    from .camera import look_at_extrinsic
-
-    return look_at_extrinsic(np.array(FALLBACK_CAMERA_EYE_M), np.array(FALLBACK_CAMERA_TARGET_M))
 
 
 def _camera(demo: HumanDemo) -> tuple[np.ndarray, np.ndarray, str]:
@@ -310,24 +301,6 @@ def _inter_frame(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q_inv = rotations.quat_conjugate(pose[:-1, :, 3:])
     dt = rotations.quat_rotate(q_inv, pose[1:, :, :3] - pose[:-1, :, :3])
     return dt, rotations.quat_multiply(q_inv, pose[1:, :, 3:])
-
-
-def manipulated_object_index(demo: HumanDemo) -> np.ndarray:
-    """(T,) index into ``demo.object_names`` of the object the hand manipulates, per frame: the
-    task's manipulated object when the demo names a known task that has it, else the object
-    whose origin is nearest any keypoint. (The nearest-origin rule alone picks a hammer's rest
-    or a board over a 28 cm hammer held far from its origin.)"""
-    from v2p_envs.tasks import UnknownTaskError, get_task
-
-    try:
-        name = get_task(demo.task).manipulated.name if demo.task else None
-    except UnknownTaskError:
-        name = None
-    if name in demo.object_names:
-        return np.full(demo.n_frames, demo.object_names.index(name), dtype=int)
-    dist = np.linalg.norm(demo.keypoints[:, None] - demo.object_pose[:, :, None, :3],
-                          axis=-1).min(-1)
-    return dist.argmin(axis=1)
 
 
 def estimate_errors(

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from ..squeeze import min_jerk
 from ..tasks import PHASES, Keyframe, TaskSpec, get_task
 
 Pose = tuple[np.ndarray, np.ndarray]  # position (3,), wxyz quaternion (4,)
@@ -223,10 +224,6 @@ class ObjectPath:
 
     def frames(self, *phases: str) -> np.ndarray:
         return np.array([i for i, p in enumerate(self.phase) if p in phases], dtype=int)
-
-
-def min_jerk(tau: np.ndarray) -> np.ndarray:
-    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
 
 
 def object_path(task: TaskSpec | str, fps: float = 30.0) -> ObjectPath:

@@ -18,7 +18,6 @@ mode (flat id colours, no blending), so label edges and depth edges fall on the 
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -366,17 +365,10 @@ def save_video(frames: VideoFrames, out_dir: str | os.PathLike, stem: str,
 
 def _atomic(path: Path, write: Callable[[str], None]) -> None:
     """``write(tmp)`` a temporary file beside ``path`` (same suffix), then rename it over."""
-    from v2p_envs.demo import _FILE_MODE
+    from v2p_envs.io import atomic_path
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        os.chmod(tmp, _FILE_MODE)  # mkstemp's 0600 would make shipped files private
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        write(str(tmp))
 
 
 def load_gt(path: str | os.PathLike) -> dict[str, Any]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..demo import RobotDemo
 from ..rotations import quat_to_matrix
-from ..sim.floating_base import wrist_pose_from_qpos
+from .floating_base import wrist_pose_from_qpos
 
 
 def angular_velocity(rot: np.ndarray, fps: float) -> np.ndarray:
