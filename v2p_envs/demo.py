@@ -1,9 +1,9 @@
-"""Demonstration files: ``HumanDemo`` and ``RobotDemo`` (DESIGN.md, "Data contracts").
+"""Demonstration files: ``HumanDemo`` and ``RobotDemo`` (the contract: docs/data_contracts.md).
 
 Both are frozen dataclasses validated on construction and on load, stored as versioned ``.npz``
 files without pickles (``history`` and ``quality`` are JSON strings inside the archive). Saves are
-atomic: the archive is written to a temporary file beside the target and renamed over it, so a
-failed save leaves the previous file intact.
+atomic (:func:`v2p_envs.io.atomic_write`: a temporary file beside the target, renamed over it), so
+a failed save leaves the previous file intact. :func:`load_demo` loads either kind.
 
 Units: metres, seconds, radians; world frame z-up, table top at z = 0; quaternions wxyz.
 Every validation problem raises :class:`DemoValidationError`, which names the file (when there is
@@ -328,8 +328,8 @@ class HumanDemo(_Demo):
     ``wrist_pos (T,3)`` wrist joint position; ``wrist_quat (T,4)`` global hand orientation (the
     MANO canonical frame in the world); ``hand_pose (T,15,3)`` MANO axis-angle per joint (None
     when only keypoints are known); ``hand_shape (10,)`` MANO beta; ``keypoints (T,21,3)`` in the
-    21-point order of DESIGN.md; ``object_pose (T,n_obj,7)`` pos + quat per object; optional
-    ``camera_K (3,3)``, ``camera_extrinsics (T,4,4)`` world-from-camera, ``contact (T,5)``
+    21-point order of docs/data_contracts.md; ``object_pose (T,n_obj,7)`` pos + quat per object;
+    optional ``camera_K (3,3)``, ``camera_extrinsics (T,4,4)`` world-from-camera, ``contact (T,5)``
     per-finger flags (thumb..little). ``task`` is a task key or '' for a hand-only demo.
     """
 

@@ -2,25 +2,26 @@
 
 The paper's objective (after AnyTeleop): min over q of sum_i w_i ||FK(q)_i - P_i||^2, over the
 hand's keypoint map (tips, level-1 and level-2 joints) with higher weights on thumb and index.
+The RobotDemo has ``qpos`` (floating wrist + joints, world frame, metres / radians), tip and
+keypoint sites, and ``quality["retarget"]`` (tip errors in mm, limit margin, joint steps, glitches).
 
-* **Wrist.** The robot root follows the human wrist rigidly: ``T_world_root = T_world_wrist @
-  hand.human_to_robot_wrist``.
+* **Wrist.** The robot root follows the human wrist, ``T_world_root = T_world_wrist @
+  hand.human_to_robot_wrist``, up to a bounded, penalised correction (``wrist_correction``).
 * **Targets.** Human keypoints in the wrist frame are scaled by the per-hand factor ``s`` (robot
   finger length / human finger length, from the models; ``RetargetConfig.scale`` overrides it)
-  about the human knuckle centre (mean MCP of the template), where ``human_to_robot_wrist`` puts
-  the robot's knuckles, then expressed in the robot root frame.
-* **Variables.** One per actuator (couplings hold by construction): joint actuators drive their
-  joint, mimic joints follow their master (q = offset + ratio * master), a tendon actuator splits
-  its length equally over its joints (the least-norm split; Shadow J1 = J2). Bounds on these
-  variables are the joint limits mapped through the couplings, so no limit can be violated.
-* **Solver.** Levenberg-Marquardt on all frames at once (batched analytic Jacobians from
-  :class:`~v2p_envs.kinematics.HandKinematics`), projected onto the bounds, with a temporal
-  smoothness term ``w_s ||u_t - u_{t+-1}||^2`` (neighbours from the previous iterate) and a weak
-  pull to the open pose for directions the keypoints leave free. :meth:`Retargeter.step` is the
-  online form (one frame, warm-started from the previous one).
-* **Glitches.** Detector tracks have single frames where keypoints jump by centimetres: frames
-  whose keypoints leave a 5-frame running median by more than ``glitch_threshold_m`` are replaced
-  by interpolation before anything else and reported in ``quality``.
+  about the human knuckle centre, then expressed in the robot root frame; the tips keep the
+  human's positions unless ``scale_tips``.
+* **Variables.** One per actuator (couplings hold by construction: mimic joints follow their
+  master, a tendon splits its length equally), bounded by the joint limits mapped through the
+  couplings, so no limit can be violated.
+* **Solver.** Levenberg-Marquardt on all frames at once (coarse frames first, batched analytic
+  Jacobians from :class:`~v2p_envs.kinematics.HandKinematics`), projected onto the bounds, with
+  a temporal smoothness term and a weak pull to the open pose; stuck frames are re-solved from
+  several starts. :meth:`Retargeter.step` is the online form (one frame, warm-started).
+* **Glitches.** Frames whose keypoints leave a 5-frame running median by more than
+  ``glitch_threshold_m`` are replaced by interpolation first and reported in ``quality``.
+
+Rationale and measurements: docs/retargeting.md.
 """
 
 from __future__ import annotations

@@ -1,5 +1,10 @@
 """Residual actions: ``a = clip(a_base + scale * a_res, -1, 1)`` on a tracking environment.
 
+``scale`` is one number for every actuator or, per actuator group, a mapping with the keys
+``wrist_pos``, ``wrist_rot`` and ``fingers`` (:func:`residual_scale_vector`): the wrist's
+action spans a 1.4 m box and 8 rad, a finger's its joint range, so one number cannot give the
+wrist centimetres and the fingers a grip at once.
+
 The base is the reference replay (``"reference"``: the actions that command the reference's PD
 targets), a trained SB3 policy (a path to its ``.zip``; a ``vecnormalize.pkl`` beside it is used
 to normalise the base's observations as in training), or any callable ``f(observation) ->
@@ -11,12 +16,32 @@ base's action is appended to the residual policy's observation, as in the paper.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+RESIDUAL_GROUPS = ("wrist_pos", "wrist_rot", "fingers")
+
+
+def residual_scale_vector(scale: float | Mapping[str, float], nu: int) -> np.ndarray:
+    """(nu,) per-actuator residual scale from one number or a ``{group: scale}`` mapping
+    (actuators: wrist x, y, z, the three wrist hinges, then the fingers)."""
+    if isinstance(scale, Mapping):
+        unknown = sorted(set(scale) - set(RESIDUAL_GROUPS))
+        missing = sorted(set(RESIDUAL_GROUPS) - set(scale))
+        if unknown or missing:
+            raise ValueError(f"residual scale: expected the keys {list(RESIDUAL_GROUPS)}, got "
+                             f"{sorted(scale)}")
+        out = np.full(nu, float(scale["fingers"]))
+        out[:3], out[3:6] = float(scale["wrist_pos"]), float(scale["wrist_rot"])
+    else:
+        out = np.full(nu, float(scale))
+    if not (np.isfinite(out).all() and (out > 0).all()):
+        raise ValueError(f"residual scale: expected finite values > 0, got {scale!r}")
+    return out
 
 
 class SB3Base:
@@ -54,11 +79,9 @@ class ResidualAction(gym.Wrapper):
     """Residual control on a :class:`~v2p_envs.envs.TrackingEnv` (see the module docstring)."""
 
     def __init__(self, env: gym.Env, base: str | os.PathLike | Callable[[np.ndarray], Any] =
-                 "reference", scale: float = 0.1) -> None:
+                 "reference", scale: float | Mapping[str, float] = 0.1) -> None:
         super().__init__(env)
-        if scale <= 0:
-            raise ValueError(f"residual scale must be positive, got {scale}")
-        self.scale = float(scale)
+        self.scale = residual_scale_vector(scale, env.action_space.shape[0])
         if isinstance(base, str) and base == "reference":
             self.base = None
         elif isinstance(base, (str, os.PathLike)):

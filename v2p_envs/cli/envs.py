@@ -95,7 +95,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     rows = []
     for env_id in tqdm(ids, desc="replay", disable=len(ids) == 1):
         rows.append(evaluate_env(env_id, episodes=args.episodes, seed=args.seed,
-                                 randomize=args.randomize,
+                                 randomize=args.randomize, protocol=args.protocol,
                                  video=str(args.video) if args.video else None,
                                  reference=args.reference))
     table = rows_to_markdown(rows)
@@ -164,6 +164,9 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--episodes", type=positive_int, default=1,
                    help="episodes per id (deterministic without --randomize)")
     p.add_argument("--randomize", action="store_true", help="domain randomisation on")
+    p.add_argument("--protocol", choices=("nominal", "robust"), default="nominal",
+                   help="nominal: the paper's frame-0 episodes; robust: each episode's seed "
+                        "(--seed + k) draws a small object offset/yaw, friction and mass")
     p.add_argument("--reference", default="full", type=variant_arg(allow_npz=True),
                    help="reference variant (default full: the paper's chain) or .npz path")
     p.add_argument("--seed", type=nonnegative_int, default=0)

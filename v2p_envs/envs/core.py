@@ -29,7 +29,8 @@ from ..rotations import matrix_angle, object_rotation_error
 from ..sim.scene import SceneConfig
 from ..sim.tracking_scene import TrackingScene, TrackingSceneConfig
 from . import rewards as R
-from .randomize import Randomization, apply_randomization
+from .observation import Observation
+from .randomize import Perturbation, Randomization, apply_randomization
 from .termination import Curriculum, TerminationConfig, exceeded, thresholds
 
 
@@ -39,8 +40,6 @@ def _clip(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.n
 
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-start included)
-SHAPE_POINTS = 32
-SHAPE_RADIUS_M = 0.15
 # Simulation time of reference frame 0. MuJoCo resets a diverged data to time 0, so an offset
 # makes every such reset visible as time running backwards (see TrackingCore.physics).
 _TIME_ORIGIN_S = 1000.0
@@ -83,21 +82,6 @@ class CoreConfig:
             velocity_feedforward=self.velocity_feedforward, scene=self.scene)
 
 
-def _rot6(rot: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) -> (..., 6): the first two columns (a continuous rotation encoding)."""
-    return rot[..., :, :2].reshape(*rot.shape[:-2], 6)
-
-
-def shape_encoding(object_def: object, n: int = SHAPE_POINTS, radius: float = SHAPE_RADIUS_M
-                   ) -> np.ndarray:
-    """Basis-point-set encoding: distances (m) from fixed points in a ball to the surface."""
-    rng = np.random.default_rng(0)  # fixed basis: the same points for every object and run
-    pts = rng.normal(size=(n, 3))
-    pts *= (radius * rng.uniform(size=(n, 1)) ** (1 / 3)) / np.linalg.norm(pts, axis=1,
-                                                                             keepdims=True)
-    return np.abs(np.asarray(object_def.signed_distance(pts), dtype=float))
-
-
 class TrackingCore:
     """``n`` copies of one tracking scene; see the module docstring."""
 
@@ -115,8 +99,6 @@ class TrackingCore:
         self.model, self.ids, self.bank = scene.model, scene.ids, scene.bank
         self.substeps, self.dt = scene.substeps, scene.dt
         self.object_def, self.symmetry = scene.object_def, scene.symmetry
-        self.shape = shape_encoding(self.object_def) if self.object_def is not None else None
-        self._shape_rows = None if self.shape is None else np.tile(self.shape, (self.n, 1))
         self._ctrl_lo, self._ctrl_hi = scene.ctrl_lo, scene.ctrl_hi
         self._ctrl_half = 0.5 * (self._ctrl_hi - self._ctrl_lo)
         self._setup_task()
@@ -145,12 +127,14 @@ class TrackingCore:
         self.total_steps = 0
         self.factor_override: float | None = None
         self.last_action = np.zeros((self.n, self.model.nu))
-        self.obs_blocks = self._block_sizes()
+        self.observation = Observation(self.bank, hand, task, self.object_def,
+                                       self.cfg.lookahead, self.n, self.cfg.obs_limit)
+        self.shape, self.obs_blocks = self.observation.shape, self.observation.blocks
 
     def _setup_task(self) -> None:
         """Per-step constants of the task logic: the velocity gather, the contact weights of
-        every reference frame, each reference's last row, the reward table as arrays, the
-        termination thresholds and the fused error maps."""
+        every reference frame, the reward table as arrays, the termination thresholds and the
+        fused error maps."""
         hand, task, rcfg = self.hand, self.task, self.cfg.reward
         gather = [self.ids.dadr]
         if task is not None:
@@ -158,13 +142,6 @@ class TrackingCore:
         self._vel_gather = np.concatenate(gather).astype(int)
         self._omega = (R.proximity_weights(self.bank.tip_surface_m, rcfg.contact_near_m,
                                            rcfg.contact_far_m) if task is not None else None)
-        self._last_row = self.bank.offset + self.bank.length - 1
-        self._phase_den = np.maximum(self.bank.length - 1, 1)
-        n_pts = self.bank.points.shape[1]
-        self._obs_points = np.r_[0, np.arange(n_pts)[self.bank.slices["tips"]],
-                                 [n_pts - 1] if task is not None else []].astype(int)
-        self._obs_ref_points = np.ascontiguousarray(self.bank.points[:, self._obs_points])
-        self._obs_ref_rot2 = np.ascontiguousarray(self.bank.rots[..., :2])
         self.terms = R.terms_for(tuple(hand.fingers), self.cfg.residual, rcfg.terms)
         kernel_terms = [t for t in self.terms if t != "contact"]
         self._alpha = np.array([rcfg.terms[t].alpha for t in kernel_terms])
@@ -175,33 +152,20 @@ class TrackingCore:
             order += ["object_pos", "object_rot", "object_linvel", "object_angvel"]
         if order != kernel_terms:  # the fused error matrix relies on this column order
             raise RuntimeError(f"reward term order {kernel_terms} != error columns {order}")
-        self._lookahead = np.array(self.cfg.lookahead)[None]
         self.error_columns = kernel_terms
         self.error_index = {name: k for k, name in enumerate(kernel_terms)}
         self._check_cols, self._check_thr, self._check_why = thresholds(
             kernel_terms, self.cfg.termination)
         self._fused_error_maps()
 
-    def _block_sizes(self) -> list[tuple[str, int]]:
-        nj, nt, k = len(self.hand.joint_names), len(self.hand.fingers), len(self.cfg.lookahead)
-        blocks = [("joint_pos", nj), ("joint_vel", nj), ("wrist_pos", 3), ("wrist_rot6", 6),
-                  ("wrist_linvel", 3), ("wrist_angvel", 3),
-                  ("ref_wrist_pos", 3 * k), ("ref_wrist_rot6", 6 * k), ("ref_tips", 3 * nt * k),
-                  ("ref_joint_pos", nj * k), ("phase", 1)]
-        if self.task is not None:
-            blocks += [("object_pos_rel", 3), ("object_rot6", 6), ("object_linvel", 3),
-                       ("object_angvel", 3), ("tip_force", nt), ("shape", SHAPE_POINTS),
-                       ("ref_object_pos", 3 * k), ("ref_object_rot6", 6 * k)]
-        return blocks
-
     @property
     def obs_dim(self) -> int:
-        return sum(size for _, size in self.obs_blocks)
+        return self.observation.dim
 
     @property
     def hand_obs_dim(self) -> int:
         """Length of the hand-only prefix of the observation (the imitator's observation)."""
-        return sum(size for name, size in self.obs_blocks[:11])
+        return self.observation.hand_dim
 
     # ------------------------------------------------------------------ actions
     def ctrl_from_action(self, action: np.ndarray) -> np.ndarray:
@@ -225,9 +189,10 @@ class TrackingCore:
 
     def reset(self, i: int, rng: np.random.Generator, eval_mode: bool,
               ref: int | None = None, start: int | None = None,
-              randomize: bool | None = None) -> None:
+              randomize: bool | None = None, perturb: Perturbation | None = None) -> None:
         """Reference-state initialisation of copy ``i`` (frame 0 and no DR in eval mode;
-        ``randomize`` overrides the DR choice, e.g. to evaluate robustness from frame 0)."""
+        ``randomize`` overrides the DR choice). ``perturb``: the robust protocol's object
+        offset, yaw and physics draw (:class:`~v2p_envs.envs.randomize.Perturbation`)."""
         bank = self.bank
         r = int(rng.integers(bank.n_refs)) if ref is None else int(ref)
         if not 0 <= r < bank.n_refs:
@@ -238,9 +203,15 @@ class TrackingCore:
             start = 0 if eval_mode else int(rng.integers(hi))
         if not 0 <= start < last:
             raise ValueError(f"start frame {start} outside 0..{last - 1}")
+        if perturb is not None and self.task is None:
+            raise ValueError("perturb: the robust protocol moves the object; this env has none")
+        if perturb is not None and self.params is None:
+            raise ValueError("perturb: needs per-copy physics parameters; make the env with "
+                             "domain randomisation enabled (the default)")
         if self.params is not None:
             use = (not eval_mode) if randomize is None else bool(randomize)
-            rand = self.cfg.randomization if use else None
+            rand = perturb.physics if perturb is not None else (
+                self.cfg.randomization if use else None)
             apply_randomization({k: v[i] for k, v in self.params.items()}, self.model, rand,
                                 rng, self._rand_ids)
         ids = np.array([i])
@@ -256,6 +227,8 @@ class TrackingCore:
                 if k == m_index:
                     qvel[dadr:dadr + 3] = bank.object_linvel[g]
                     qvel[dadr + 3:dadr + 6] = bank.object_rot[g].T @ bank.object_angvel[g]
+            if perturb is not None:
+                self._perturb_object(qpos, perturb, rng)
         self.ctrl[i, self.ids.act] = bank.ctrl[g]
         self.time[i] = _TIME_ORIGIN_S + start * self.dt
         self.batch.forward(ids)
@@ -267,6 +240,18 @@ class TrackingCore:
     @property
     def task_object_index(self) -> int:
         return self.scene.task_object_index
+
+    def _perturb_object(self, qpos: np.ndarray, perturb: Perturbation,
+                        rng: np.random.Generator) -> None:
+        """Shift the manipulated object in the table plane and turn it about the world z."""
+        from ..rotations import quat_multiply
+
+        supported = any(o.role == "static" for o in self.task.objects)
+        shift, yaw = perturb.draw(rng, supported)
+        adr = self.ids.obj_qadr
+        qpos[adr:adr + 2] += shift
+        turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        qpos[adr + 3:adr + 7] = quat_multiply(turn, qpos[adr + 3:adr + 7])
 
     def _randomized_ids(self) -> dict[str, np.ndarray]:
         hand_geoms, obj_geoms = [], []
@@ -433,35 +418,7 @@ class TrackingCore:
         """(n, obs_dim) float32 observation; layout :attr:`obs_blocks`. ``s`` / ``g``: the
         current state and bank rows if already computed (a step's output has both)."""
         s = self.state() if s is None else s
-        b, n, sl = self.bank, self.n, self.bank.slices
-        g = self._g() if g is None else g
-        ahead = np.minimum(g[:, None] + self._lookahead, self._last_row[self.ref][:, None])
-        pts, rots, vel, joint_pos = s["points"], s["rots"], s["vel"], s["joint_pos"]
-        ref_pts = self._obs_ref_points[ahead] - pts[:, None, self._obs_points]  # (n, k, S, 3)
-        # reference rotations in the current wrist / object frame, first two columns (rot6),
-        # for both bodies in one stacked product: (n, k, Q, 3, 2)
-        rel = np.swapaxes(rots, -1, -2)[:, None] @ self._obs_ref_rot2[ahead]
-        rot6 = rots[..., :2].reshape(n, -1, 6)
-        n_tips = self._obs_points.size - 1 - (self.task is not None)
-        parts = [
-            joint_pos, vel[:, sl["joint_vel"]], pts[:, 0], rot6[:, 0], vel[:, 0:6],
-            ref_pts[:, :, 0].reshape(n, -1),
-            rel[:, :, 0].reshape(n, -1),
-            ref_pts[:, :, 1:1 + n_tips].reshape(n, -1),
-            (b.joint_pos[ahead] - joint_pos[:, None]).reshape(n, -1),
-            (self.frame / self._phase_den[self.ref])[:, None],
-        ]
-        if self.task is not None:
-            parts += [
-                pts[:, -1] - pts[:, 0], rot6[:, 1], vel[:, -6:],
-                s["tip_force"], self._shape_rows,
-                ref_pts[:, :, -1].reshape(n, -1),
-                rel[:, :, 1].reshape(n, -1),
-            ]
-        obs = np.concatenate(parts, axis=1)
-        lim = self.cfg.obs_limit
-        # NaN -> 0 and clipping only matter for a diverged copy (terminated on this step)
-        return np.nan_to_num(_clip(obs, -lim, lim), nan=0.0).astype(np.float32)
+        return self.observation(s, self._g() if g is None else g, self.ref, self.frame)
 
     def close(self) -> None:
         self._render_data = None

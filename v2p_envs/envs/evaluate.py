@@ -3,8 +3,15 @@
 Success: the episode reaches the end of the reference without any failure at the evaluation
 thresholds. E_R / E_T: mean object rotation (up to symmetry) and translation error over the frames
 the episode ran, as in the paper's tables. ``policy=None`` is the zero-residual replay of the
-reference (residual ids) or the reference actions (imitator ids); with no randomisation and a
-frame-0 start it is deterministic, so one episode is the whole story unless ``randomize``.
+reference (residual ids) or the reference actions (imitator ids).
+
+Two protocols (:data:`PROTOCOLS`), both from frame 0 with the deterministic policy:
+
+* ``nominal``: the paper's; no randomisation, so every episode is the same episode (the 100 of
+  the paper's tables are one episode copied);
+* ``robust``: episode ``k`` is reset with seed ``seed + k`` and the
+  :class:`~v2p_envs.envs.randomize.Perturbation` drawn from it (object a few mm off and turned
+  a few degrees, friction and object mass within the DR ranges), so the success rate has spread.
 """
 
 from __future__ import annotations
@@ -27,17 +34,26 @@ class EvalRow:
     mean_frames: float  # steps run per episode
     reference_frames: float  # steps of a full episode (mean over the episodes' references)
     fail_reasons: dict[str, int]
+    protocol: str = "nominal"
+    seeds: tuple[int, int] = (0, 0)  # first and last reset seed
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
+PROTOCOLS = ("nominal", "robust")
+
+
 def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], Any] | None
                  = None, seed: int = 0, randomize: bool = False, video: str | None = None,
-                 **make_kwargs: Any) -> EvalRow:
-    """Roll ``episodes`` episodes of ``env_id`` from frame 0 (see the module docstring)."""
+                 protocol: str = "nominal", **make_kwargs: Any) -> EvalRow:
+    """Roll ``episodes`` episodes of ``env_id`` from frame 0 (see the module docstring);
+    ``randomize`` adds the training DR to the nominal protocol."""
     if not (isinstance(episodes, int | np.integer) and episodes >= 1):
         raise ValueError(f"episodes: expected an integer >= 1, got {episodes!r}")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
+    robust = protocol == "robust"
     import gymnasium as gym
 
     import v2p_envs  # noqa: F401  (registers the ids)
@@ -53,7 +69,9 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
     successes, frames, e_r, e_t, lengths = 0, [], [], [], []
     reasons: dict[str, int] = {}
     for ep in range(episodes):
-        obs, info = env.reset(seed=seed + ep, options={"eval": True, "randomize": randomize})
+        options = {"eval": True, "perturb": True} if robust else {"eval": True,
+                                                                    "randomize": randomize}
+        obs, info = env.reset(seed=seed + ep, options=options)
         lengths.append(int(base.core.bank.length[base.core.ref[0]]) - 1)
         rot, pos, n = [], [], 0
         while True:
@@ -82,7 +100,8 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
         _write_video(video, frames_out, base.metadata.get("render_fps", 30))
     return EvalRow(env_id, episodes, successes, successes / episodes,
                    float(np.mean(e_r)) if e_r else None, float(np.mean(e_t)) if e_t else None,
-                   float(np.mean(frames)), float(np.mean(lengths)), reasons)
+                   float(np.mean(frames)), float(np.mean(lengths)), reasons, protocol,
+                   (seed, seed + episodes - 1))
 
 
 def _is_residual(env: Any) -> bool:
@@ -108,13 +127,15 @@ def _write_video(path: str, frames: list[np.ndarray], fps: int) -> None:
 
 
 def rows_to_markdown(rows: list[EvalRow]) -> str:
-    head = ("| env id | successes | SR | E_R (rad) | E_T (m) | frames run / reference | "
-            "fail reasons |\n|---|---|---|---|---|---|---|\n")
+    head = ("| env id | protocol (seeds) | successes | SR | E_R (rad) | E_T (m) | frames run / "
+            "reference | fail reasons |\n|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
         er = "-" if r.e_r_rad is None else f"{r.e_r_rad:.3f}"
         et = "-" if r.e_t_m is None else f"{r.e_t_m:.4f}"
         why = ", ".join(f"{k} {v}" for k, v in sorted(r.fail_reasons.items())) or "-"
-        lines.append(f"| {r.env_id} | {r.successes}/{r.episodes} | {r.success_rate:.0%} | {er} "
+        proto = f"{r.protocol} ({r.seeds[0]}-{r.seeds[1]})"
+        lines.append(f"| {r.env_id} | {proto} | {r.successes}/{r.episodes} | "
+                     f"{r.success_rate:.0%} | {er} "
                      f"| {et} | {r.mean_frames:.0f} / {r.reference_frames:.0f} | {why} |")
     return head + "\n".join(lines) + "\n"

@@ -10,7 +10,7 @@ scaled with it, i.e. a density change).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -23,6 +23,29 @@ class Randomization:
     gravity_tilt_rad: float = 0.05
     friction_scale: tuple[float, float] = (0.7, 1.3)
     object_mass_scale: tuple[float, float] = (0.7, 1.3)
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Per-episode changes of the *robust* evaluation protocol (frame-0 starts, seeded): the
+    manipulated object moved in the table plane (uniform in a disc) and turned about the
+    vertical by up to ``object_yaw_rad``, hand and object friction and the object's mass drawn
+    from the DR ranges (gravity nominal). A task with a static support under the object (the
+    hammer's rest, the toothbrush's carton) gets ``supported_pos_m`` and no yaw, so the object
+    stays on its support."""
+
+    object_pos_m: float = 0.005
+    object_yaw_rad: float = float(np.deg2rad(5.0))
+    supported_pos_m: float = 0.002
+    physics: Randomization = field(default_factory=lambda: Randomization(
+        gravity_scale=(1.0, 1.0), gravity_tilt_rad=0.0))
+
+    def draw(self, rng: np.random.Generator, supported: bool) -> tuple[np.ndarray, float]:
+        """(dx, dy) in metres and a yaw in radians for one episode."""
+        radius = self.supported_pos_m if supported else self.object_pos_m
+        r, phi = radius * np.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * np.pi)
+        yaw = 0.0 if supported else float(rng.uniform(-self.object_yaw_rad, self.object_yaw_rad))
+        return np.array([r * np.cos(phi), r * np.sin(phi)]), yaw
 
 
 def apply_randomization(target: dict[str, np.ndarray], nominal: mujoco.MjModel,

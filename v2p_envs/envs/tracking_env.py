@@ -26,7 +26,9 @@ Reward: :mod:`v2p_envs.envs.rewards` (``info["reward/<term>"]`` for every term; 
 reward). Termination: :mod:`v2p_envs.envs.termination`; ``truncated`` at the end of the
 reference; ``info["success"]`` (and SB3's ``info["is_success"]``) on the last step of an episode.
 Reset options: ``eval`` (frame 0, no randomisation, evaluation thresholds), ``start_frame``,
-``reference`` (index, imitator stage), ``randomize`` (force domain randomisation on or off).
+``reference`` (index, imitator stage), ``randomize`` (force domain randomisation on or off),
+``perturb`` (True or a :class:`~v2p_envs.envs.randomize.Perturbation`: the robust evaluation
+protocol's object offset, yaw, friction and mass, drawn from the reset's seed).
 """
 
 from __future__ import annotations
@@ -64,6 +66,20 @@ def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
     hand_model = load_hand(hand_key(hand))
     refs = resolve_references(task if residual else None, hand_model.name, reference)
     return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n, config=cfg)
+
+
+def perturbation_option(value: Any) -> Any:
+    """The ``perturb`` reset option: None/False (off), True (the default protocol) or a
+    Perturbation."""
+    from .randomize import Perturbation
+
+    if value is None or value is False:
+        return None
+    if value is True:
+        return Perturbation()
+    if isinstance(value, Perturbation):
+        return value
+    raise ValueError(f"reset option perturb: expected a bool or a Perturbation, got {value!r}")
 
 
 def _info_keys(core: TrackingCore) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -134,7 +150,8 @@ class TrackingEnv(gym.Env):
         eval_mode = bool(options.pop("eval", self.eval_mode))
         self.core.reset(0, self.np_random, eval_mode, ref=options.pop("reference", None),
                         start=options.pop("start_frame", None),
-                        randomize=options.pop("randomize", None))
+                        randomize=options.pop("randomize", None),
+                        perturb=perturbation_option(options.pop("perturb", None)))
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}")
         return self.core.observe()[0], _info(self.core, None, 0)

@@ -11,6 +11,7 @@ Infos hold arrays over the batch (``reward/<term>``, ``frame``) with gymnasium's
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -20,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..references import DEFAULT_VARIANT
 from .core import CoreConfig
-from .tracking_env import _info, make_core
+from .tracking_env import _info, make_core, perturbation_option
 
 
 class TrackingVectorEnv(VectorEnv):
@@ -34,7 +35,8 @@ class TrackingVectorEnv(VectorEnv):
                  stage: str = "residual", reference: Any = DEFAULT_VARIANT,
                  eval_mode: bool = False,
                  action_mode: str = "absolute", base: Any = "reference",
-                 residual_scale: float = 0.1, config: CoreConfig | None = None,
+                 residual_scale: float | Mapping[str, float] = 0.1,
+                 config: CoreConfig | None = None,
                  **options: Any) -> None:
         if action_mode not in ("absolute", "residual"):
             raise ValueError(f"unknown action_mode {action_mode!r}")
@@ -42,7 +44,9 @@ class TrackingVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.eval_mode = bool(eval_mode)
         self.residual = action_mode == "residual"
-        self.scale = float(residual_scale)
+        from ..wrappers import residual_scale_vector
+
+        self.scale = residual_scale_vector(residual_scale, self.core.model.nu)
         self.base = None if (isinstance(base, str) and base == "reference") else base
         if self.residual and self.base is not None and not callable(self.base):
             from ..wrappers import SB3Base
@@ -84,12 +88,13 @@ class TrackingVectorEnv(VectorEnv):
         eval_mode = bool(options.pop("eval", self.eval_mode))
         ref, start = options.pop("reference", None), options.pop("start_frame", None)
         randomize = options.pop("randomize", None)
+        perturb = perturbation_option(options.pop("perturb", None))
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}")
         self._randomize = randomize
         for i in range(self.num_envs):
             self.core.reset(i, self._rngs[i], eval_mode, ref=ref, start=start,
-                            randomize=randomize)
+                            randomize=randomize, perturb=perturb)
         return self._observe(), {"frame": self.core.frame.copy(),
                                  "_frame": np.ones(self.num_envs, bool)}
 

@@ -1,5 +1,5 @@
 """Hyperparameters of the geometric refinement (C1): the paper's table, plus our own settings
-(marked "ours") for what the paper leaves open."""
+(marked "ours") for what the paper leaves open. Reasons: docs/c1_geometric.md."""
 
 from __future__ import annotations
 
@@ -14,79 +14,45 @@ STAGES = ("global", "local")
 
 @dataclass(frozen=True)
 class GeometricConfig:
-    """C1 settings (metres, radians).
+    """C1 settings (metres, radians, frames); frozen, override with ``dataclasses.replace``.
 
     Paper: ``weights`` (finger weights, thresholds, penalties), ``w_reg``, ``w_sm``, the global
     bounds ``trans_bound_m`` / ``rot_bound_rad`` (per component), the local ``search_factor``
     (times the global bounds) and ``pose_bound_rad``, iteration limits and tolerances.
 
-    Ours (what the paper leaves open, or additions, each with its reason):
+    Ours (what the paper leaves open, or additions; reasons in docs/c1_geometric.md):
 
-    * ``scale_bounds``: +-3.5 sigma of the hand/object depth-scale ratio of the monocular-error
-      model; ``prealign_band_m`` / ``prealign_step``: the contact-free depth pre-alignment grid.
+    * ``scale_bounds``: the depth-scale range; ``prealign_band_m`` / ``prealign_step``: the
+      contact-free depth pre-alignment grid.
     * ``seed_rule`` / ``contact_rule``: the contact rules before / after the global stage
-      (:mod:`v2p_envs.refine.contact`). The final rule enters contact at 8 mm and leaves at
-      15 mm (a pad of a monocular hand is ~6.5 mm off by finger noise alone, so a 4 mm entry
-      found a quarter of a hold) and fills gaps of up to 12 frames (the longest object-tracker
-      jump of the error model: a jump takes the object away from a hand that still holds it).
+      (:mod:`v2p_envs.refine.contact`).
     * ``spacing_m`` (collision-point spacing), ``active_margin_m``, ``candidates``,
       ``max_rounds``: the active-set evaluation of the loss (exact at the end of every solve).
-    * ``global_fingers``: a finger-pose offset shared by all frames in the global stage (the
-      estimator's per-demo articulation bias), its regulariser ``global_finger_w * w_reg
-      |dθ|^2`` (at 1 the offset traded against the depth scale: on HoldMicrophone the scale
-      stopped at 1.03 where the hand needed ~1.12, the fingers curling further round the handle
-      instead; relative-error reduction >= 50 % on 6/8 tasks at 1 and at 10, 8/8 at 3);
-      ``global_points``: the penetration of all
-      collision points enters the global loss (not only the pads); ``global_stride`` /
-      ``global_frames``: the global stage uses every ``global_stride``-th contact frame, at most
-      ``global_frames`` of them; ``global_starts`` / ``global_starts_max`` /
-      ``global_start_spacing``: starts from the best distinct pre-alignment scales, with an
-      acceptance test (the solve keeps at least the pre-alignment's count of pads in its band
-      over the whole demo; see :mod:`v2p_envs.refine.geometric`); ``w_proj``, an
-      image-consistency prior of the global stage: ``w_proj * sum_t |pi_t(w_t') - pi_t(w_t)|^2``
-      over the wrist's normalised image coordinates (camera extrinsics needed), because a
-      monocular estimate is reliable across the image and ambiguous along the rays, and contact
-      alone leaves the hand free to slide along a handle or around a ball (see
-      :func:`v2p_envs.refine.stages.global_stage`);
-      ``w_ray``, a prior ``w_ray * sum_t (r_t . dT)^2`` on the offset's component along each
-      frame's unit ray ``r_t``: in the error model depth errors are scale errors about the
-      camera (6 % per estimator, carried by ``s``) and the offsets are ~5 mm, while ``s`` and
-      an along-ray ``dT`` trade off freely in the contact loss; without it a hollow object (a
-      mug) let the hand slide 6 cm along the rays to a second contact-consistent placement.
-    * ``smooth_median_frames`` / ``smooth_sigma_frames``: the robust temporal filter of the
-      hand's pose relative to the object over contact runs, and of the propagated increments
-      (:mod:`v2p_envs.refine.smooth`); ``smooth_free`` / ``free_median_frames``: the filter on
-      the frames outside ``F_c`` after propagation (the approach and retreat keep the
-      estimators' jitter otherwise; a 7-frame median, since a 25-frame one would clip the arc
-      of a reach and the hand track has no tracker jumps to remove there).
+    * Global stage: ``global_fingers`` / ``global_finger_w`` (a finger-pose offset shared by all
+      frames, regularised by ``global_finger_w * w_reg |dθ|^2``); ``global_points`` (every
+      collision point's penetration in the loss, not only the pads'); ``global_stride`` /
+      ``global_frames`` (every ``global_stride``-th contact frame, at most ``global_frames``);
+      ``global_starts`` / ``global_starts_max`` / ``global_start_spacing`` (starts from distinct
+      pre-alignment scales, with an acceptance test); ``w_proj``, the image-consistency prior
+      ``w_proj * sum_t |pi_t(w_t') - pi_t(w_t)|^2`` on the wrist's normalised image coordinates;
+      ``w_ray``, the prior ``w_ray * sum_t (r_t . dT)^2`` on the offset along each frame's ray.
+    * ``smooth_median_frames`` / ``smooth_sigma_frames``: the temporal filter of the hand's pose
+      relative to the object over contact runs, and of the propagated increments
+      (:mod:`v2p_envs.refine.smooth`); ``smooth_free`` / ``free_median_frames``: the filter on the
+      frames outside ``F_c`` after propagation.
     * ``resolve``, ``resolve_trigger_m``, ``resolve_depth_m``, ``resolve_weight``: the hard
-      penetration term ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` added to the local
-      stage, and the resolution pass on every frame still deeper than ``resolve_trigger_m``
-      (:func:`v2p_envs.refine.stages.resolve_stage`): the paper's Phi is free down to 3 mm and
-      prices deeper penetration in metres^2 against a regulariser in radians^2, which leaves
-      curled fingers 5-10 mm inside the object; the depth (1.5 mm) keeps a margin below the
-      3 mm target for the collision points' 6 mm spacing. ``resolve_escalations``: frames
-      still deeper than the trigger after the pass get it again with a 10x weight (at most
-      that many times; PourCup's frame 40 needed 1e3 to lift a curled little finger out).
-    * ``gap_close``, ``gap_depth_m``: the separation twin of the hard term, ``resolve_weight *
-      w * relu(d - gap_depth_m)^2`` on the contact pads of the local stage: the paper's
-      separation penalty (10 (d - 1 mm)^2 in metres^2) is outweighed by the radian-scale
-      regulariser for a pad 8 mm off, which left Hammer's index and middle pads 7-9 mm from
-      the handle in every contact frame.
-    * ``table_term``: the hard term's form on every collision point's height above the table
-      top (world z = 0, the plane the object track rests objects on), in all three stages: C1
-      saw only the object and pushed hands up to 27 mm into the table where a hand estimate
-      was low relative to the object (pour_cup, pour_mug, hammer, use_toothbrush), which C2's
-      table clearance then had to undo by moving the grasp.
-    * ``object_track``: the object tracks are consolidated first
-      (:mod:`v2p_envs.refine.object_track`: tracker jumps re-filled, jitter smoothed, rests held
-      still and lifted out of the table), also in the ``stages=()`` ablation, since it stands for
-      the paper's tracker fusion (perception), not for C1.
-    * ``consistent_skip``: an estimate that is already consistent with the object (contact
-      found, nothing deeper than ``d_pen``, contact pads on average within ``d_pen``) is
-      returned unchanged, so a zero-noise input is a fixed point.
+      penetration term ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` of the local stage and
+      the resolution pass on every frame deeper than ``resolve_trigger_m``
+      (:func:`v2p_envs.refine.stages.resolve_stage`); ``resolve_escalations``: re-runs of the pass
+      with a 10x weight on the frames still deeper.
+    * ``gap_close``, ``gap_depth_m``: the separation twin ``resolve_weight * w *
+      relu(d - gap_depth_m)^2`` on the contact pads of the local stage.
+    * ``table_term``: the hard term on every collision point's height above the table top (z = 0).
+    * ``object_track``: consolidate the object tracks first (:mod:`v2p_envs.refine.object_track`),
+      also when ``stages=()``.
+    * ``consistent_skip``: an estimate already consistent with the object is returned unchanged.
 
-    ``stages`` is the ablation switch: ``()`` skips C1.
+    ``stages`` is the ablation switch: ``()`` leaves the hand as estimated (contact flags only).
     """
 
     weights: LossWeights = field(default_factory=LossWeights)

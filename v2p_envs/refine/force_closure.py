@@ -1,35 +1,27 @@
 """C2 force-closure repair of one frame: move wrist and fingers so the grasp resists any push.
 
-Objective (the paper's appendix, "Physical Constraint"), over the frame's wrist pose and joints x:
+:func:`repair_frame` takes a :class:`GraspModel` (the hand alone with FCL shapes for its
+collision geoms, the task object at the frame's pose) and the frame's reference ``x_ref`` (wrist
+6 + joints: metres, radians, world frame) and returns a :class:`RepairResult` whose ``x``
+minimises, near ``x_ref`` (the paper's appendix, "Physical Constraint"),
 
-    J(x) = w_ge E_ge + w_dist sum_i (dist_i - d)^2 + w_ref ||x - x_ref||^2_W
+    J(x) = w_ge E_ge + w_dist sum_i (dist_i - d)^2 + w_ref ||x - x_ref||^2_W + W_pen P(x)
 
-* contacts i: the hand's collision geoms within ``contact_radius_m`` of the object at the
-  reference pose. ``dist_i`` is the python-fcl (GJK) distance between the geom and the object's
-  primitives, negative (fcl's penetration depth) when they intersect; the contact point p_i is the
-  nearest point on the hand geom, the normal n_i the object's inward surface normal there.
-* E_ge (grasp energy, task wrench space): 64 external wrenches w_j = (f_j, tau_j), f_j a unit
-  force (seeded directions on the sphere), tau_j a torque up to 1 N x half the object's
-  half-diagonal (uniform in that ball), about the object's centre of mass. For each, the contact
-  forces f_i in friction cones (mu = 0.15, ``cone_edges`` edges) with normal force >= 0.1 that
-  best cancel w_j come from non-negative least squares (scipy ``nnls``: the QP over cone
-  coefficients >= 0 once the lower bound is substituted); E_ge = sum_j ||G f_j + w_j||^2. The
-  forces are re-solved every ``qp_interval`` iterations and held in between.
-* w_ref keeps the frame close to its reference (ours: the paper asks for kinematic faithfulness
-  without giving the term); W scales translation to metres-equivalent of the other variables.
+* contacts i: the hand geoms within ``contact_radius_m`` of the object at ``x_ref``; ``dist_i``
+  the python-fcl signed distance (negative: penetration depth), p_i the nearest point on the
+  hand geom, n_i the object's surface normal there (from its analytic signed distance).
+* E_ge: ``n_wrenches`` external wrenches (unit forces; torques up to 1 N x
+  ``torque_arm_fraction`` of the object's half-diagonal, about its centre of mass), each met by
+  friction-cone forces (``mu``, ``cone_edges`` edges, normal force >= ``k_lower``) from NNLS;
+  E_ge = sum_j ||G f_j + w_j||^2. W weighs wrist translation by 1 / ``ref_trans_scale_m``^2;
+  P(x) is the squared penetration beyond ``max_penetration_m`` (absolute).
+* Optimiser: scipy L-BFGS-B with analytic gradients on variables scaled by ``lr_trans`` /
+  ``lr_rot`` / ``lr_joint``, joint limits as bounds, couplings enforced: a pass without E_ge,
+  then rounds of ``qp_interval`` iterations with the forces held, re-solved between rounds, until
+  closure (``w_ge E_ge < closure_tol``, no deep penetration), a round gains less than
+  ``round_rtol``, or ``max_iter``. A result worse than ``x_ref`` by J is discarded.
 
-Optimiser: scipy's L-BFGS-B (the paper's "L-BFGS refinement steps": at most 500 iterations,
-line searches of at most 50 steps, tolerance 1e-7) on the variables scaled by the paper's
-per-group learning-rate scales (wrist translation 0.01 m, rotation 0.1 rad, joints 0.1 rad), joint
-limits as bounds, couplings enforced. The force QP is re-solved every 5 iterations and held in
-between; the gradient is scipy's finite difference (the contact points slide on the hand geoms
-and the normals turn with them, so an analytic gradient would need the surfaces' second-order
-geometry; an evaluation costs ~0.5 ms with the forces held). With the paper's weights in SI units
-the distance term (1000 x m^2: 1 cm costs 0.1) is two orders below the grasp energy (100 x up to
-64), so on its own it lets fingers sink into the object to find better normals: penetration
-deeper than ``max_penetration_m`` (2 mm) is penalised hard. The floor is absolute, not relative
-to the reference: retargeting matches fingertips, so bulkier robot links (Allegro's 14 mm
-phalanges, a robot palm on a tool handle) start 1-2 cm inside the object, where MuJoCo ejects it.
+Rationale and measurements: docs/c2_physical.md.
 """
 
 from __future__ import annotations
@@ -52,7 +44,6 @@ class ForceClosureConfig:
     qp_interval: int = 5
     max_iter: int = 500
     inner_iter: int = 50
-    lr_decay: float = 0.95
     lr_trans: float = 0.01
     lr_rot: float = 0.1
     lr_joint: float = 0.1

@@ -1,76 +1,28 @@
-"""C1, the geometric constraint: two-stage hand-object alignment of a monocular estimate.
+"""C1, the geometric constraint: move the *hand* of a monocular estimate onto its *object*.
 
-:func:`refine_geometric` takes a ``HumanDemo`` whose hand and object were estimated
-independently from one camera (paper, "Geometric Constraint" and appendix "Geometric & Physical
-Constraints") and moves the *hand* onto the *object* (the object track is kept as estimated):
+:func:`refine_geometric` takes a ``HumanDemo`` with ``hand_pose`` and the task's manipulated
+object (hand and object estimated independently from one camera) and returns a
+:class:`GeometricResult`: the demo with ``source="refined"``, the moved hand, per-finger
+``contact`` flags (T, 5) and a ``refine_geometric`` history entry. The object track is kept as
+estimated, after :mod:`~v2p_envs.refine.object_track` consolidation. World frame, metres, radians.
 
-0. **Consistency check** (ours): an estimate whose hand already touches the object (contact
-   frames found, no point deeper than ``d_pen``, contact pads on average within ``d_pen`` of
-   the surface) has nothing to resolve and is returned unchanged, so a zero-noise input is a
-   fixed point. The verdict and its figures are recorded in the history.
-1. **Contact frames** ``F_c`` (:mod:`v2p_envs.refine.contact`): per-finger flags from fingertip
-   pad distances with median smoothing and hysteresis, seeded after a contact-free depth
-   pre-alignment (loose thresholds) and re-detected after the global stage (final rule).
-2. **Global stage**: one depth scale ``s`` and rigid offsets ``dT`` (+-0.05 m per axis) and
-   ``dR`` (rotation vector, +-0.1 rad per component) for the whole hand trajectory, minimising
-   ``sum_{t in F_c} L_c,t + w_reg (|dT|^2 + |dR|^2 + (s - 1)^2)`` (:mod:`v2p_envs.refine.loss`)
-   with scipy's L-BFGS-B (bounds; at most 2000 iterations, tolerance 1e-6). **What the scale
-   acts on**: the wrist trajectory, about the camera centre ``C_t`` of each frame (from
-   ``camera_extrinsics``, world-from-camera; without extrinsics, the fallback camera of the
-   monocular-error model): ``w_t <- C_t + s (w_t - C_t) + dT``. Monocular depth is ambiguous
-   along the camera rays, and a hand estimator's depth error moves the hand along its rays
-   (``(1 + e) c`` in camera coordinates) without changing its image; scaling about the camera
-   centre is the one-parameter correction that keeps the hand's projection. The hand's own size
-   (``hand_shape``) and the object are not scaled. ``dR`` turns each frame's hand about its wrist
-   in the world frame (``R_t <- exp(dR) R_t``), the form of an estimator's orientation bias.
-   Additions (ours, :class:`~v2p_envs.refine.config.GeometricConfig`): a finger-pose offset
-   shared by all frames (the per-demo articulation bias), the image-consistency prior
-   ``w_proj``, and the stage sees the hand after the relative-pose filter of step 3 on the seed
-   contact runs (the per-frame jitter of a rigid hand would otherwise decide the offset).
-   A solve is accepted only if it keeps at least the pre-alignment's count of pads within its
-   band over the whole demo; otherwise (after ``global_starts_max`` starts, 1 by default:
-   further starts were never accepted on the shipped demos) the stage is solved again with
-   the scale held at the pre-alignment's (a hollow mug offered a second contact-consistent
-   placement 3.5 cm along the rays; on hammer and brush the held scale also did better),
-   starting from the rejected solve's offsets.
-3. **Local stage**: per contact frame, increments of the finger pose ``dtheta`` (15 x 3, +-0.1
-   rad), root orientation ``dr`` and translation ``dt`` (search range 0.2 x the global bounds:
-   +-0.02 rad, +-0.01 m), minimising ``sum_t L_c,t + w_sm L_s + w_reg |delta|^2`` (w_sm = w_reg
-   = 1; at most 2000 iterations, tolerance 1e-7 per frame problem: the batched problem is the
-   sum of F frame problems, so its L-BFGS-B ``ftol`` is F x 1e-7, the same per-frame stopping
-   rule; 1e-7 on the sum ran 5-8x more iterations on the last 0.1 % of the loss). ``L_s`` is
-   the squared second difference (acceleration x dt^2, metres) of the 21 refined keypoints in
-   the object frame over consecutive contact frames. All contact frames are one vectorised
-   problem (batched FK, torch autograd, the hot spots' gradients written out in
-   :mod:`v2p_envs.refine.fused`; one L-BFGS-B call). The increments are taken from the hand
-   after a robust temporal filter of its pose *relative to the object* over each contact run
-   (:mod:`v2p_envs.refine.smooth`: a grasp is near-rigid in the object frame, the two
-   estimators' jitters are not), and the loss has a hard penetration term (ours, see 5).
-4. **Propagation**: a frame outside ``F_c`` takes the increment of its nearest contact frame
-   ``t_n = argmin_{i in F_c} |t - i|`` (the earlier one on ties): ``Theta_t = Theta_t^init +
-   (Theta_{t_n}^* - Theta_{t_n}^init)``, with ``Theta^init`` the globally aligned estimate; the
-   increments are run-filtered first (one frame's increment carries that frame's jitter).
-5. **Penetration resolution** (ours, :func:`~v2p_envs.refine.stages.resolve_stage`): frames
-   that still penetrate deeper than ``resolve_trigger_m`` (usually frames outside ``F_c`` that
-   took a propagated increment) get increments in the local bounds that minimise the local
-   loss plus ``resolve_weight * w * relu(-d - resolve_depth_m)^2`` on every collision point.
+0. Consistency check: an estimate already in contact with its object is returned unchanged.
+1. Contact frames ``F_c`` (:mod:`.contact`), after a contact-free depth pre-alignment.
+2. Global stage over ``F_c``: a depth scale ``s`` about each frame's camera centre ``C_t``
+   (``camera_extrinsics``, world-from-camera, else :mod:`v2p_envs.camera`'s fallback camera):
+   ``w_t <- C_t + s (w_t - C_t) + dT``, ``R_t <- exp(dR) R_t``, plus a shared finger-pose offset
+   (L-BFGS-B, with an acceptance test and a held-scale fallback); contacts re-detected.
+3. Local stage: per contact frame, increments of finger pose, root rotation and translation on
+   the object-relative filtered hand, one batched L-BFGS-B problem (:mod:`.stages`).
+4. Propagation: a frame outside ``F_c`` takes its nearest contact frame's filtered increment.
+5. Penetration resolution of the frames still deeper than ``resolve_trigger_m``.
+Every stage keeps the collision points above the table top (z = 0); distances are exact signed
+distances to the object's primitives (:class:`~v2p_envs.refine.sdf.PrimitiveSDF`).
 
-**The table** (ours): every stage keeps the collision points above the table top with the hard
-term's form (``table_term``), and a hollow vessel is its outer hull (cavity filled,
-:meth:`~v2p_envs.objects.ObjectDef.solid_hull`; a mug's handle kept): what a watertight
-reconstruction from one view gives, and a finger the estimate put through a thin wall is
-otherwise trapped inside, between wall, bottom and table.
+``config.stages`` selects ablations: ``("global", "local")`` (default), ``("global",)``,
+``("local",)``, or ``()``: the hand left as estimated, contact flags only (:func:`detect_contacts`).
 
-**Distances.** ``dist(v_f, O)`` is the exact signed distance of the pad to the object's primitives
-(:class:`v2p_envs.refine.sdf.PrimitiveSDF`, the same formulas as ``ObjectDef.signed_distance``)
-in the object's estimated frame, rather than a nearest point of a point cloud: it is signed (a
-point cloud cannot tell penetration from separation), exact, and differentiable. For speed each
-solve uses an *active set* (pads, plus collision points within ``active_margin_m`` of the object)
-and each point's ``candidates`` nearest primitives; the set is rebuilt and the solve repeated
-until the active-set loss equals the exact loss (at most ``max_rounds`` rounds).
-
-``stages`` selects ablations: ``("global", "local")`` (default), ``("global",)``, ``("local",)``,
-or ``()``: C1 skipped (the output is the input, with a history entry saying so).
+Rationale and measurements: docs/c1_geometric.md.
 """
 
 from __future__ import annotations
@@ -198,8 +150,7 @@ def _consistency(model: HandObjectModel, state: HandState, cfg: GeometricConfig
 @contextlib.contextmanager
 def _torch_threads(n: int) -> Iterator[None]:
     """Run torch ops and the BLAS behind scipy's L-BFGS-B on ``n`` threads, restoring the
-    previous settings after. (On a busy 2-core machine a multi-threaded OpenBLAS made one
-    L-BFGS-B step of a 52-variable problem take 9 ms instead of 0.06 ms.)"""
+    previous settings after (why one thread: docs/c1_geometric.md, "Speed")."""
     import torch
 
     try:

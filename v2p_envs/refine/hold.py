@@ -1,21 +1,15 @@
 """Rigid holds (ours, C2's first step): the wrist keeps one pose in the object's frame over each
 run of contact frames.
 
-**Why.** A hand that holds an object is rigid in the object's frame: in the ground truth of all
-eight tasks the wrist moves 0.0 mm there over every hold. An estimate is not: the object
-tracker's slow drift (5 mm, 0.02 rad, a 2 s time constant in the error model) against the
-hand's own error makes the refined wrist wander 13-28 mm in the object frame over a hold, in
-steps of up to 4-16 mm, which per-frame filtering cannot remove. A robot hand that holds the
-object firmly drags it along that wander, away from the reference object's track (the
-zero-residual replays lost the object within the first 40 frames of the lift), or lets it slip.
-So each contact run takes one wrist pose in the object frame (median position, mean
-orientation of the run), blended in and out over ``blend_frames`` frames beside the run; the
-finger joints and the PD targets' squeeze offsets are kept; a run that is rigid already (a
-ground-truth hold) is left alone. Over the whole run, not only while
-the object is carried: the estimate's wrist still moves relative to the resting object while
-the fingers close, and pushes it (replayed frames, XHand + Arti-MANO on the eight tasks: 1182
-of the estimate-chain references as shipped, 1218 rigid while carried, 1460 rigid over the
-run).
+:func:`rigid_holds` takes a RobotDemo, the manipulated object's index and the contact frames, and
+returns the demo and a summary (runs changed, runs rigid already, largest wrist change in m).
+Each run of at least ``min_frames`` contact frames takes one wrist pose in the object frame
+(median position, mean orientation over the run), blended in and out over ``blend_frames``
+frames beside the run (translation linearly, rotation along the geodesic); the finger joints and
+the PD targets' squeeze offsets are kept. A run that is rigid already (90 % of its frames within
+``rigid_m`` of the median pose, as a ground-truth hold) is left alone.
+
+Rationale and measurements: docs/c2_physical.md.
 """
 
 from __future__ import annotations

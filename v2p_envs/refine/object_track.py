@@ -1,37 +1,23 @@
 """Object-track consolidation (ours): a physically consistent object trajectory from the poses
 a monocular object tracker reports, before C1 aligns the hand to it.
 
-**Why.** The estimate's object jitters (the error model: 3.7 mm / 0.02 rad per frame), drifts,
-jumps 5-12 cm for up to 12 frames and holds its last pose through dropped frames, and a shared
-depth error can sink a resting object into the table. A simulated object at rest does none of
-this, so a reference that keeps these errors loses its object at the first checked step (the
-2 cm rule) while the hand is still approaching. The paper stabilises its tracker (FoundationPose
-fused with SpatialTracker correspondences, its appendix "Object Pose Estimation"); on our
-estimate, per object:
+:func:`consolidate_objects` takes a HumanDemo and returns it with every object track
+(``object_pose`` (T, n_obj, 7): world frame, metres, wxyz) consolidated, and a summary that the
+history records (outlier frames, rests). Per object, with :class:`ObjectTrackConfig`:
 
 1. *Jumps*: frames farther than ``jump_pos_m`` / ``jump_rot_rad`` from a running median (window
-   ``median_frames``, wider than the longest jump) are outliers and are re-filled from the inlier
-   frames around them (linear in position, slerp in rotation).
+   ``median_frames``) are re-filled from the inlier frames around them (lerp / slerp).
 2. *Jitter*: a Gaussian of ``sigma_frames`` over the track.
 3. *Rest*: the manipulated object is at rest before it first moves and after it last moves
-   (leaves its resting pose by more than ``move_m`` / ``move_rad``, beyond the tracker's drift;
-   the rest ends at the foot of the displacement's monotone rise to that point, within
-   ``still_m`` / ``still_rad`` of the rest); each rest takes one
-   robust pose (median position, mean rotation), and the motion between the rests is corrected
-   by the change at its two ends, blended linearly, so the track stays continuous. An object the
-   hand does not manipulate takes one pose for the whole demo.
-4. *Support*: a rest with no other object under it (no vertex over another object's xy
-   bounds) is put on the table, from above or below (the shared depth error moves objects
-   along the camera rays: an orange floated 3 cm up, a carton 7 cm), moved along its camera
-   ray, as the depth error moved it (C1 then finds the hand's own depth error along the rays);
-   one resting on another object moves with it (the same error), then along its ray until the
-   two just touch (the estimate's relative depth error sank an orange 3.9 mm into the plate,
-   which the simulator resolves with a jolt), never into the table, and out of any object it
-   would sink into (the hammer lies on the table with its handle 3.8 mm into its rest: the
-   rotation error tilts it). Gaps as MuJoCo computes them (``mj_geomDistance``). Supports
-   first; before the blend, so the motion moves with its rests.
+   (``move_m`` / ``move_rad``; the rest ends within ``still_m`` / ``still_rad``). Each rest takes
+   one robust pose (median position, mean rotation); the motion between the rests is corrected
+   by the change at its two ends, blended linearly. Any other object takes one pose throughout.
+4. *Support*: a rest over the bare table is put on the table, one on another object in touch
+   with it, each moved along its camera ray (as the depth error moved it), never into the table
+   or another object (gaps as MuJoCo's ``mj_geomDistance`` computes them). Supports first;
+   before the blend, so the motion moves with its rests.
 
-A pure function of the estimate; the history records the outlier frames and the rests.
+A pure function of the estimate. Rationale and measurements: docs/c1_geometric.md.
 """
 
 from __future__ import annotations

@@ -1,36 +1,27 @@
-"""C2 physical refinement of a RobotDemo: validate every contact frame, repair the unstable ones.
+"""C2, the physical constraint: make a retargeted RobotDemo hold its object in MuJoCo.
 
-0. Rigid holds (ours, :mod:`.hold`): over each run of contact frames the wrist keeps one pose
-   in the object's frame (an estimate's hand wanders 1-3 cm relative to the object over a hold,
-   which no robot grasp can follow); a hold that is rigid already (a GT one) is left alone.
-   Then table clearance (:mod:`.table_clearance`): every frame with a hand link below the table top
-   is lifted clear with the smallest change (retargeting does not see the table).
-1. :func:`~.stability.validate` the contact frames (hold the frame's PD targets under gravity).
-2. Unstable frames come in runs (a grasp that cannot hold fails for its whole hold). In each run,
-   keyframes (every ``keyframe_stride``-th frame and the last) are repaired by force-closure
-   optimisation (:func:`~.force_closure.repair_frame`), each warm-started from the previous
-   keyframe's correction. The correction of a frame is expressed relative to the object (wrist
-   pose change in the object frame, joint-angle change), interpolated between keyframes and
-   ramped in/out over ``blend_frames`` frames around the run, so the repaired trajectory stays
-   smooth and still follows the object.
+:func:`refine_physical` takes a RobotDemo (its PD targets carrying the squeeze offset of
+:mod:`v2p_envs.squeeze`) and returns it refined, with before/after figures in
+``quality["physical"]`` and the frames, repairs and squeeze scales in its history. World frame,
+metres, radians; wrist corrections are object-frame changes, so the hand still follows the object.
+
+0. Rigid holds (:mod:`.hold`): over each contact run the wrist keeps one pose in the object's
+   frame. Table clearance (:mod:`.table_clearance`): in a reference with a link deeper than
+   ``table_tolerance_m`` below the table top, every frame deeper than ``table_clear_m`` is lifted.
+1. :func:`~.stability.validate` the contact frames (before and after the clearance).
+2. Unstable runs are repaired at keyframes (every ``keyframe_stride``-th frame and the last) by
+   :func:`~.force_closure.repair_frame`, each warm-started from the previous keyframe; the
+   corrections are interpolated between keyframes and ramped over ``blend_frames``. A run is
+   given up when its first ``probe_keyframes`` repairs do not hold, and reverted when it makes
+   less than ``min_run_gain`` more of its frames hold.
 3. The PD targets keep their squeeze offset: new target = new qpos + (old target - old qpos).
-4. Seat compensation (ours, not in the paper): the squeezed fingers seat the object up to 2-3 cm
-   away from its reference pose (a PD hand is no kinematic hand). For the frames still unstable,
-   the validation's seated pose S_f gives the world correction O_f S_f^-1, which moved onto the
-   hand (as an object-frame wrist change, median-filtered over 5 frames) makes the object seat
-   where the reference has it; up to ``seat_iterations`` rounds, a round kept only if it raises
-   the stable fraction. Off by default: on HoldMicrophone-Inspire it raised the stable frames
-   from 2% to 66% (seat offset median 24 -> 7 mm), but the zero-residual replay got shorter
-   (111 -> 50 steps: the shifted wrist meets the object during the closure on the table).
-5. Squeeze adaptation (ours): a hold that still fails is tried with 2/3, 1/2, 1/3, 1/6 and then
-   none of its squeeze offset (ramped back to the full squeeze at its ends), and keeps the first
-   that makes >= 95% of its frames hold. On the estimate chain the 15 mm squeeze is the grip the
-   GT replays were tuned with, pressing fingers that the estimate already put a centimetre into
-   the object (HoldMicrophone-XHand: the middle finger 10-13 mm deeper than a GT grasp): the
-   object seats 2-4 cm / 15-22 deg away and the lift loses it. There: 25% -> 97% stable, replay
-   77 -> 87 steps. A finger a centimetre inside grips with its PD error alone, so a hold may end
-   with no extra squeeze at all (UseToothbrush-XHand: 54% -> 100% stable, replay unchanged).
-6. The frames are validated again; both reports go into ``quality["physical"]``.
+4. Seat compensation (``seat_iterations`` rounds, 0 by default: off).
+5. Squeeze adaptation: a hold that still fails tries the fractions ``squeeze_scales`` of its
+   squeeze offset and keeps the first with which ``squeeze_min_held`` of its frames hold.
+6. The table is cleared again after repairs, wrists are kept inside the environments' wrist box
+   (never further out than the input's), sites recomputed, and the frames validated again.
+
+Rationale and measurements: docs/c2_physical.md.
 """
 
 from __future__ import annotations
@@ -283,10 +274,8 @@ def _adapt_squeeze(robot: RobotDemo, report: object, cfg: PhysicalConfig, core: 
     """Step 5: per hold (run of contact frames) with frames that still fail, the squeeze
     offset (PD target - pose) scaled by each of ``squeeze_scales`` (largest first), ramped back
     to the full squeeze over ``blend_frames`` on each side; the first scale with which at least
-    ``squeeze_min_held`` of the hold's frames hold is kept. Only a whole fix: a gentler squeeze
-    that makes a few more frames pass the static check costs grip in the replay (measured on
-    the GT chain: UseToothbrush-Shadow 12% -> 39% stable, replay 193 -> 102 steps;
-    HoldMicrophone-Inspire 13% -> 41%, 219 -> 69)."""
+    ``squeeze_min_held`` of the hold's frames hold is kept, a partial gain never (why:
+    docs/c2_physical.md, "Squeeze adaptation")."""
     frames, n_t = report.contact_frames, robot.n_frames
     offset = robot.control_qpos - robot.qpos
     target, info = robot.control_qpos.copy(), []
@@ -371,8 +360,8 @@ def _corrected(robot: RobotDemo, weight: np.ndarray, delta_wrist: np.ndarray,
 
 def _cleared(robot: RobotDemo, gm: GraspModel, k_obj: int, cfg: PhysicalConfig
              ) -> tuple[RobotDemo, list[int]]:
-    """Step 0: every frame with a hand link below the table re-solved by
-    :func:`~.table_clearance.clear_table`, warm-started from the previous such frame."""
+    """Step 0: every frame with a hand link more than ``table_clear_m`` below the table top
+    re-solved by :func:`~.table_clearance.clear_table`, warm-started from the previous one."""
     from .table_clearance import clear_table, table_violation
 
     qpos = robot.qpos.copy()

@@ -1,26 +1,24 @@
 """C2 stability validation: does the hand hold the object at a reference frame, under gravity?
 
-For every contact frame of a RobotDemo the hand and objects are placed at the reference state
-(zero velocities), the hand's PD targets of that frame are held, and the scene (the residual-stage
-environment's physics: same model, friction and wrist gains) is simulated under gravity in two
-phases, all frames as one batch in MuJoCo's ``rollout`` thread pool:
+:func:`validate` checks frames of a RobotDemo (default: :func:`contact_frames`, those with at
+least ``min_tips`` reference fingertips within ``contact_m`` of the object's surface) and returns
+a :class:`StabilityReport`: per frame, stable or not, the object's seat and hold displacements
+(m, rad) and its seated pose. Each frame is placed at its reference state (zero velocities) with
+its PD targets (``control_qpos``, no velocity feed-forward) held, in the residual stage's physics
+(:func:`stability_scene`: a :class:`~v2p_envs.sim.tracking_scene.TrackingScene` with the
+environments' model, friction and wrist gains), and simulated under gravity in two phases, all
+frames as one batch in MuJoCo's ``rollout`` thread pool:
 
-1. *seat* (``seat_s`` = 0.2 s): the fingers press from the kinematic pose to their squeezed
-   targets and the object settles into the grasp. It may move by up to the tracking tolerance
-   (``seat_pos_m`` 2 cm, ``seat_rot_rad`` 30 degrees, the environments' success thresholds): a
-   grasp that seats the object further away loses the tracking target at once.
+1. *seat* (``seat_s`` = 0.2 s): the fingers press to their squeezed targets and the object
+   settles into the grasp; it may move by up to ``seat_pos_m`` 2 cm and ``seat_rot_rad`` 30
+   degrees (the environments' success thresholds, :mod:`v2p_envs.tasks`).
 2. *hold* (``horizon_s`` = 0.3 s): from the seated pose the object may drift at most
    ``tol_pos_m`` 5 mm and ``tol_rot_rad`` 5 degrees (rotation up to the object's symmetry).
 
-Why two phases: measured on the ground-truth references (Arti-MANO, which replays every feasible
-task), a one-phase test from the reference state (1 cm / 10 degrees after 0.3 s) called 73-86% of
-StackBlocks and HoldMicrophone frames unstable although the replay holds them: the squeeze seats
-the object 6-12 mm / up to 24 degrees away within the first 50 ms, and it stays there (0.2-0.7 mm
-of drift in the next 0.3 s). An enveloping grasp settles slower: PourCup-XHand drifted 6 mm in a
-hold after a 0.1 s seat (84% of its frames "unstable"), 3.5 mm after 0.2 s and 1.7 mm over 0.15 s
-after 0.25 s, a decaying settle, not a slip. A grasp that does not hold slides or falls
-centimetres within the hold phase (free fall: 44 cm in 0.3 s), so 5 mm separates the cases.
-Contact frames: at least ``min_tips`` reference fingertips within ``contact_m`` of the surface.
+A frame is stable when it passes both. With ``cache``, frames whose initial state and controls
+were simulated before are not simulated again.
+
+Rationale and measurements: docs/c2_physical.md.
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
-"""C2 table clearance: no hand link below the table top in any frame of a robot reference.
+"""C2 table clearance: no hand link below the table top (world z = 0) in any frame of a reference.
 
-Retargeting matches fingertips and keypoints, not the robot's link volumes, and it does not see
-the table: measured on the ground-truth references, XHand's and Allegro's links sink 16-41 mm into
-the table on StackBlocks, UseBrush and UseToothbrush (UseBrush-Allegro from frame 0), and the
-zero-residual replay then loses the fingertip targets (the table stops the finger) or knocks the
-object. Each frame with a link below ``z = 0`` is re-solved for the smallest change of wrist pose
-and joints (the C2 reference term) that lifts every link ``margin_m`` above the table, while the
-hand links near the manipulated object keep their distances to it (so a grasp stays a grasp):
+:func:`clear_table` re-solves one frame ``x_ref`` (wrist 6 + joints: metres, radians) for the
+smallest change of wrist pose and joints (the C2 reference term) that lifts every link
+``margin_m`` above the table, while the hand links near the manipulated object keep their
+distances to it (so a grasp stays a grasp); :func:`table_violation` is the depth (m) of the
+lowest link below the table. The problem, solved with scipy L-BFGS-B:
 
     min  w_ref ||x - x_ref||^2_W + W_pen sum_g min(z_g - margin, 0)^2
          + w_keep sum_i (dist_i - max(dist_i,ref, -max_pen))^2
@@ -14,7 +12,9 @@ hand links near the manipulated object keep their distances to it (so a grasp st
 
 z_g is the lowest point of hand geom g (exact for spheres, capsules, boxes and ellipsoids), its
 gradient the z row of that point's Jacobian (the envelope theorem makes the lowest point's own
-motion irrelevant); dist_i and its gradient n_i . J_i as in :mod:`.force_closure`. scipy L-BFGS-B.
+motion irrelevant); dist_i and its gradient n_i . J_i as in :mod:`.force_closure`.
+
+Rationale and measurements: docs/c2_physical.md.
 """
 
 from __future__ import annotations

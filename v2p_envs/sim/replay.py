@@ -1,19 +1,20 @@
 """PD replay of a RobotDemo in MuJoCo: does the hand move the object along the reference path?
 
-The hand is set to the reference state of frame 0 (objects at their reference poses), then at each
-control step the position actuators receive the next reference frame (floating wrist and hand
-joints) and the physics runs ``substeps`` steps. The replay records the manipulated object's pose
-and compares it with the reference at every frame (rotation up to the object's symmetry). This is
-the feasibility check of synthetic ground truth and, later, the zero-residual baseline of the
-environments.
+:func:`replay` sets the hand to the reference state of frame 0 (objects at their reference
+poses), then at each control step gives the position actuators the next reference frame's PD
+targets (floating wrist and hand joints, :func:`reference_controls`) and runs the physics for
+``substeps`` steps. It returns a :class:`ReplayResult`: per frame, the manipulated object's
+simulated pose and its position (m) and rotation (rad, up to the object's symmetry) errors against
+the reference; success = within ``tolerance_pos_m`` / ``tolerance_rot_rad`` (2 cm / 30 degrees)
+at every frame. This is the feasibility check of synthetic ground truth and the zero-residual
+baseline of the environments, which use the same :func:`reference_controls`.
 
-Friction follows the paper's simulation table mapped onto MuJoCo's rule (the larger coefficient
-of two touching geoms wins): hand geoms 2.0 (residual stage; 4.0 for the imitator stage), objects
-2.0, table 0.1, so hand-object contacts use 2.0 and object-table contacts 2.0. The rest of the
-physics is the scene's (:class:`~v2p_envs.sim.scene.SceneConfig`, shared with the environments):
-elliptic cones with impratio 10, a few no-slip iterations, and a floating-wrist PD tuned for the
-hand plus a 1 kg payload (the hand's own 4 Hz gains let a held object drag the wrist down by a
-centimetre and tilt it by tens of degrees).
+Physics: the scene's (:class:`~v2p_envs.sim.scene.SceneConfig`, shared with the environments),
+with hand geoms' friction ``hand_friction`` 2.0 (the residual stage's; 4.0 for the imitator
+stage) and objects' ``object_friction`` 2.0, the table 0.1, combined by MuJoCo's rule (the larger
+coefficient of two touching geoms wins).
+
+Rationale: docs/simulation.md.
 """
 
 from __future__ import annotations

@@ -1,9 +1,14 @@
 """Build MuJoCo scenes with ``mujoco.MjSpec``: a table, lights and cameras, task objects, a hand.
 
-World frame: z up, table top at z = 0, the table centred on the origin. Cameras: ``front`` looks
-across the table from -y, ``top`` from above, ``side`` from +x. Friction follows MuJoCo's rule:
-for two touching geoms the larger coefficient of each component wins (unless ``priority`` says
-otherwise), so the table's 0.1 only matters against geoms whose own friction is lower.
+:func:`build_scene` returns the spec (compile it with ``spec.compile()``) and a
+:class:`SceneInfo` naming what was placed; :func:`wrist_gains` gives the floating-wrist PD gains
+of a hand in a scene of :class:`SceneConfig`. World frame: z up, table top at z = 0, the table
+centred on the origin. Cameras: ``front`` looks across the table from -y, ``top`` from above,
+``side`` from +x. Friction follows MuJoCo's rule: for two touching geoms the larger coefficient of
+each component wins (unless ``priority`` says otherwise), so the table's 0.1 only matters against
+geoms whose own friction is lower.
+
+Rationale: docs/simulation.md.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """Monocular-error model: what independent hand and object estimators make of one camera's view.
 
 :func:`monocular_estimate` turns a ground-truth :class:`~v2p_envs.demo.HumanDemo` into a
-``synthetic-estimate`` one, standing in for the perception stage (DESIGN.md, "One picture"), and
-:func:`estimate_errors` scores an estimate against its ground truth.
+``synthetic-estimate`` one, standing in for the perception stage (the pipeline picture:
+docs/README.md), and :func:`estimate_errors` scores an estimate against its ground truth.
 
 **Error model** (all magnitudes in :class:`NoiseParams`; ``strength`` multiplies every magnitude
 and every event rate, jump sizes and event lengths excepted). Camera frame = OpenCV (+z forward,
 +x right, +y down) of ``camera_extrinsics`` (world-from-camera), or of the fixed fallback camera
-(:func:`fallback_camera_extrinsics`) when the demo has none.
+(:func:`v2p_envs.camera.fallback_camera_extrinsics`) when the demo has none.
 
 * *Depth scale and offset, per estimator.* The hand and the object tracker each get a depth-scale
   error ``e`` and a constant camera-frame offset ``o``: camera-frame positions ``c`` become
@@ -18,12 +18,10 @@ and every event rate, jump sizes and event lengths excepted). Camera frame = Ope
   MANO θ noise (per-demo bias + per-frame jitter); keypoints are recomputed with
   :meth:`HumanHand.forward`, so ``hand_pose`` and ``keypoints`` agree. Without ``hand_pose`` the
   keypoints move rigidly with the wrist and get per-keypoint jitter. β is kept.
-* *Objects.* Per-frame pose jitter, slow drift (an Ornstein-Uhlenbeck process, i.e. low-pass
-  noise), occasional *jumps* (a few frames at a wrong pose, then the tracker re-locks: the error
-  snaps back and the drift restarts from zero) and *dropped frames* (the last pose is held).
-  Pose errors are applied in the world frame, ``q_raw = q_err * q_gt``.
-
-Contacts are not observable by a monocular estimator, so the output has ``contact=None``.
+* *Objects.* Per-frame pose jitter, slow drift (an Ornstein-Uhlenbeck process), occasional
+  *jumps* (a few frames at a wrong pose, then the tracker re-locks: the error snaps back and the
+  drift restarts from zero) and *dropped frames* (the last pose is held). Pose errors are applied
+  in the world frame, ``q_raw = q_err * q_gt``. Contacts are not observable: ``contact=None``.
 """
 
 from __future__ import annotations

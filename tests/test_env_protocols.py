@@ -1,4 +1,4 @@
-"""Observation safety: saturated, NaN/inf and wrongly shaped actions (issue: runs that survive)."""
+"""Observation safety (saturated, NaN/inf, wrongly shaped actions) and the evaluation protocols."""
 
 from __future__ import annotations
 
@@ -62,3 +62,24 @@ def test_wrong_action_shape_names_the_expected_shape():
         with pytest.raises(ValueError, match="expected"):
             env.step(np.zeros(env.action_space.shape[0] + 1, np.float32))
         env.close()
+
+
+def test_robust_protocol_is_reproducible_from_its_seeds_and_differs_across_episodes():
+    from v2p_envs.envs.evaluate import evaluate_env
+
+    env = gym.make("V2P/PlaceOrange-XHand-v0")
+    starts = []
+    for seed in (0, 1, 0):
+        env.reset(seed=seed, options={"eval": True, "perturb": True})
+        core = env.unwrapped.core
+        adr = core.ids.obj_qadr
+        starts.append((core.qpos[0, adr:adr + 7].copy(), core.params["body_mass"][0].copy()))
+    env.close()
+    np.testing.assert_array_equal(starts[0][0], starts[2][0])  # same seed, same draw
+    np.testing.assert_array_equal(starts[0][1], starts[2][1])
+    shift = np.linalg.norm(starts[0][0][:2] - starts[1][0][:2])
+    assert 0 < shift <= 0.01  # a few millimetres, different per episode
+    assert not np.array_equal(starts[0][1], starts[1][1])
+    a = evaluate_env("V2P/PlaceOrange-XHand-v0", episodes=3, protocol="robust", seed=5)
+    b = evaluate_env("V2P/PlaceOrange-XHand-v0", episodes=3, protocol="robust", seed=5)
+    assert a == b and a.protocol == "robust" and a.seeds == (5, 7)
