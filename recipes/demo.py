@@ -11,7 +11,6 @@ CPU; the run is far too short to beat the replay (recipes/README.md has the 30-m
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 from pathlib import Path
@@ -22,17 +21,22 @@ sys.path.insert(0, str(HERE))
 import evaluate  # noqa: E402
 import plot  # noqa: E402
 import train  # noqa: E402
+from cli_common import Parser, check_creatable_dir, check_env_id, int_at_least  # noqa: E402
+from cli_common import run as run_cli  # noqa: E402
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _main(argv: list[str] | None) -> int:
+    p = Parser(prog="demo.py", description=__doc__.splitlines()[0])
     p.add_argument("-o", "--output", default="out/demo/train", help="output folder")
     p.add_argument("--env", default="V2P/PlaceOrange-XHand-v0")
-    p.add_argument("--timesteps", type=int, default=30_720)
-    p.add_argument("--n-envs", type=int, default=32)
-    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes per row")
+    p.add_argument("--timesteps", type=int_at_least(1), default=30_720)
+    p.add_argument("--n-envs", type=int_at_least(1), default=32)
+    p.add_argument("--episodes", type=int_at_least(1), default=10,
+                   help="evaluation episodes per row")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    check_env_id(args.env)
+    check_creatable_dir(Path(args.output), "--output")
 
     out = Path(args.output)
     run = out / "run"
@@ -58,6 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"learning curve: {curve}\nevaluation tables: {run / 'eval' / 'eval.md'} (last policy "
           f"and the zero-residual replay), {run / 'eval_best' / 'eval.md'} (best policy)")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(_main, argv, "demo.py")
 
 
 if __name__ == "__main__":

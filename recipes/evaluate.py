@@ -13,57 +13,116 @@ The same env's zero-residual replay (for an imitator id: the reference actions) 
 alongside for comparison.
 
 Prints a Markdown table and writes ``OUT/eval.md``, ``OUT/eval.csv``, ``OUT/eval.json`` (``--out``,
-default ``<model folder>/eval``). The env's kwargs (base policy, residual scale, reference) come
-from the ``config.json`` that ``train.py`` saved beside the model.
+default ``<model folder>/eval``, or ``RUN/eval_<name>`` for a checkpoint unit such as ``RUN/best``
+or ``RUN/checkpoints/step_<n>``, which is never written into). The env's kwargs (base policy,
+residual scale, reference) come from the ``config.json`` that ``train.py`` saved beside the model.
+A missing, truncated or corrupt model (or its ``vecnormalize.pkl``) is a one-line error, exit 2.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from cli_common import (  # noqa: E402
+    Parser,
+    UsageError,
+    check_creatable_dir,
+    check_env_id,
+    check_model_zip,
+    int_at_least,
+    run,
+)
+
 EVAL_KWARGS = ("action_mode", "base", "residual_scale", "reference")
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+def parse_args(argv: list[str] | None = None):
+    p = Parser(prog="evaluate.py", description=__doc__.splitlines()[0])
     p.add_argument("model", help="model .zip (or its run folder)")
     p.add_argument("--env", default=None, help="env id (default: the one in config.json)")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int_at_least(1), default=100)
+    p.add_argument("--seed", type=int_at_least(0), default=0)
     p.add_argument("--video", default=None, help="mp4 of the first episode of the policy")
-    p.add_argument("--out", default=None, help="output folder (default <model dir>/eval)")
+    p.add_argument("--out", default=None, help="output folder (default <model dir>/eval; "
+                   "RUN/eval_best for RUN/best)")
     p.add_argument("--no-replay", action="store_true", help="skip the replay row")
     return p.parse_args(argv)
 
 
 def _model_path(arg: str) -> Path:
+    """The model file of ``arg`` (a .zip, the same without suffix, or a folder holding
+    model.zip), checked to be a complete SB3 archive."""
     path = Path(arg)
     if path.is_dir():
         path = path / "model.zip"
     if not path.is_file() and path.with_suffix(".zip").is_file():
         path = path.with_suffix(".zip")
-    if not path.is_file():
-        raise SystemExit(f"no model at {arg}")
-    return path
+    return check_model_zip(path, "model")
+
+
+def default_out(model: Path) -> Path:
+    """``<model folder>/eval``; beside the run for a checkpoint unit (immutable, see
+    checkpoint.py): ``RUN/best/model.zip`` -> ``RUN/eval_best``."""
+    folder = model.parent
+    if not (folder.resolve() / "manifest.json").is_file():
+        return folder / "eval"
+    base = folder.parent
+    if base.name in ("checkpoints", "bests"):
+        base = base.parent
+    return base / f"eval_{folder.name}"
+
+
+def _config_path(model: Path) -> Path | None:
+    """``config.json`` beside the model, else beside the checkpoint it links to."""
+    for folder in (model.parent, model.resolve().parent):
+        if (folder / "config.json").is_file():
+            return folder / "config.json"
+    return None
 
 
 def env_kwargs_from_config(model: Path) -> tuple[str | None, dict[str, Any]]:
     """(env id, the env kwargs that change what the policy controls) from ``config.json``."""
-    cfg_path = model.parent / "config.json"
-    if not cfg_path.is_file():
+    cfg_path = _config_path(model)
+    if cfg_path is None:
         return None, {}
-    cfg = json.loads(cfg_path.read_text())
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise UsageError(str(cfg_path), "train.py's config.json (JSON)", str(cfg_path),
+                         f"{exc.__class__.__name__}: {exc}") from None
     kwargs = {k: v for k, v in cfg.get("env_kwargs", {}).items() if k in EVAL_KWARGS}
     return cfg.get("env_id"), kwargs
+
+
+def _load_policy(model: Path):
+    """The policy of ``model`` with the ``vecnormalize.pkl`` beside the file it resolves to
+    (a run's ``model.zip`` links into its newest checkpoint: both come from that one)."""
+    from v2p_envs.wrappers import SB3Base
+
+    resolved = model.resolve()
+    stats = resolved.parent / "vecnormalize.pkl"
+    if stats.is_file():
+        import pickle
+
+        try:
+            with open(stats, "rb") as fh:
+                pickle.load(fh)
+        except Exception as exc:  # a user file: any failure to read it is a user error
+            raise UsageError(str(stats), "the VecNormalize statistics saved with the model",
+                             str(stats), f"{exc.__class__.__name__}: {exc}") from None
+    try:
+        return SB3Base(resolved)
+    except Exception as exc:  # a complete zip that SB3 still cannot read
+        raise UsageError("model", "an SB3 PPO model .zip", str(model),
+                         f"{exc.__class__.__name__}: {exc}") from None
 
 
 def table_markdown(rows: list[tuple[str, Any]]) -> str:
@@ -76,27 +135,28 @@ def table_markdown(rows: list[tuple[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None) -> int:
     args = parse_args(argv)
-    import v2p_envs  # noqa: F401  (registers the ids)
-    from v2p_envs.envs.evaluate import evaluate_env
-    from v2p_envs.wrappers import SB3Base
-
     model = _model_path(args.model)
     cfg_env, kwargs = env_kwargs_from_config(model)
     env_id = args.env or cfg_env
     if env_id is None:
-        raise SystemExit("give --env (no config.json beside the model)")
+        raise UsageError("--env", "an env id (there is no config.json beside the model)", None)
+    check_env_id(env_id, "--env" if args.env else "config.json env_id")
+    if kwargs.get("base") not in (None, "reference"):  # an imitator base policy
+        check_model_zip(Path(kwargs["base"]), "config.json env_kwargs.base")
+    out = Path(args.out) if args.out else default_out(model)
+    check_creatable_dir(out, "--out")
+    if args.video:
+        check_creatable_dir(Path(args.video).parent, "--video")
+    policy = _load_policy(model)  # deterministic, normalised as in training
+
+    import v2p_envs  # noqa: F401  (registers the ids)
+    from v2p_envs.envs.evaluate import evaluate_env
+    from v2p_envs.io import write_text
+
     if args.env and cfg_env and args.env != cfg_env:
         print(f"note: the model was trained on {cfg_env}; evaluating on {args.env}")
-    policy = SB3Base(model)  # deterministic, normalised with vecnormalize.pkl beside the model
     common = {"episodes": args.episodes, "seed": args.seed}
     t0 = time.time()
     rows = [("trained", evaluate_env(env_id, policy=policy, video=args.video, **common,
@@ -109,12 +169,11 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((name, evaluate_env(env_id, policy=None, **common, **replay_kwargs)))
     table = table_markdown(rows)
     print(table)
-    out = Path(args.out) if args.out else model.parent / "eval"
     protocol = "frame 0, no randomisation, deterministic policy"
-    _atomic_write(out / "eval.md", f"{env_id}, {args.episodes} episodes each ({protocol}); "
-                  f"model {model}\n\n{table}")
+    write_text(out / "eval.md", f"{env_id}, {args.episodes} episodes each ({protocol}); "
+               f"model {model}\n\n{table}")
     records = [{"policy": name, **row.as_dict()} for name, row in rows]
-    _atomic_write(out / "eval.json", json.dumps(
+    write_text(out / "eval.json", json.dumps(
         {"env_id": env_id, "model": str(model), "episodes": args.episodes,
          "randomize": False, "deterministic": True, "env_kwargs": kwargs,
          "policy_eval_s": round(t_policy, 2), "rows": records}, indent=1) + "\n")
@@ -123,10 +182,14 @@ def main(argv: list[str] | None = None) -> int:
     writer.writeheader()
     for rec in records:
         writer.writerow({**rec, "fail_reasons": json.dumps(rec["fail_reasons"])})
-    _atomic_write(out / "eval.csv", buf.getvalue())
+    write_text(out / "eval.csv", buf.getvalue())
     print(f"wrote {out}/eval.md, eval.csv, eval.json" + (f"; video {args.video}" if args.video
                                                          else ""))
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(_main, argv, "evaluate.py")
 
 
 if __name__ == "__main__":

@@ -15,24 +15,33 @@ rate is drawn as dots and its object position error E_T in a third panel.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from cli_common import Parser, UsageError, check_creatable_dir  # noqa: E402
+from cli_common import run as run_cli  # noqa: E402
 
 
 def read_curve(run_dir: str | Path) -> dict[str, list[float]]:
     """Columns of ``run_dir/curve.csv`` as float lists (empty cells -> NaN)."""
     path = Path(run_dir) / "curve.csv"
     if not path.is_file():
-        raise SystemExit(f"no curve.csv in {run_dir} (is it a train.py run folder?)")
+        raise UsageError("run", "a train.py run folder holding curve.csv", str(run_dir),
+                         "no curve.csv")
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
-        raise SystemExit(f"{path} has no rows yet")
-    return {key: [float(r[key]) if r[key] not in ("", None) else float("nan") for r in rows]
-            for key in rows[0]}
+        raise UsageError(str(path), "at least one row (one per PPO iteration)", 0, "no rows yet")
+    try:
+        return {key: [float(r[key]) if r[key] not in ("", None) else float("nan") for r in rows]
+                for key in rows[0]}
+    except (TypeError, ValueError) as exc:
+        raise UsageError(str(path), "train.py's curve.csv (numbers)", str(path),
+                         f"{exc.__class__.__name__}: {exc}") from None
 
 
 def run_label(run_dir: str | Path) -> str:
@@ -68,7 +77,7 @@ def plot_runs(run_dirs: list[str], output: str | Path, labels: list[str] | None 
     import matplotlib.pyplot as plt
 
     if labels and len(labels) != len(run_dirs):
-        raise SystemExit(f"{len(labels)} labels for {len(run_dirs)} runs")
+        raise UsageError("--label", f"{len(run_dirs)} labels (one per run)", len(labels))
     evals = [read_eval_curve(run) for run in run_dirs]
     n_panels = 3 if any(e is not None for e in evals) else 2
     fig, axes = plt.subplots(1, n_panels, figsize=(5.5 * n_panels, 4), constrained_layout=True)
@@ -106,24 +115,41 @@ def plot_runs(run_dirs: list[str], output: str | Path, labels: list[str] | None 
     ax_sr.set_ylim(-2, 102)
     if title:
         fig.suptitle(title)
+    from v2p_envs.io import atomic_path
+
     output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=110)
+    with atomic_path(output) as tmp:
+        fig.savefig(tmp, dpi=110, format=output.suffix.lstrip(".") or "png")
     plt.close(fig)
     return output
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+FORMATS = ("png", "pdf", "svg", "jpg", "jpeg")
+
+
+def _main(argv: list[str] | None) -> int:
+    p = Parser(prog="plot.py", description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="run folders of train.py")
     p.add_argument("-o", "--output", default="curve.png", help="PNG path")
     p.add_argument("--label", nargs="+", default=None, help="one legend label per run")
     p.add_argument("--title", default=None)
     args = p.parse_args(argv)
-    out = plot_runs(args.runs, args.output, args.label, args.title)
+    for run_dir in args.runs:  # every check before the figure is drawn
+        read_curve(run_dir)
+    if args.label and len(args.label) != len(args.runs):
+        raise UsageError("--label", f"{len(args.runs)} labels (one per run)", len(args.label))
+    output = Path(args.output)
+    if output.suffix.lstrip(".").lower() not in FORMATS:
+        raise UsageError("--output", f"an image path ending in .{', .'.join(FORMATS)}",
+                         args.output)
+    check_creatable_dir(output.parent, "--output")
+    out = plot_runs(args.runs, output, args.label, args.title)
     print(f"wrote {out}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(_main, argv, "plot.py")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,28 @@
-# rl-zoo3 hyperparameters for every v2p-envs id: the paper's PPO table (recipes/README.md has the
-# fidelity table). From the repository root (the callback is imported as recipes.sb3_extras):
+# The PPO hyperparameters of every v2p-envs id, the one source for both trainers: the paper's
+# table (recipes/README.md has the fidelity table). recipes/train.py reads the entry of its env id
+# (then `x-train-py` below, then its command-line flags); rl-zoo3 reads the same entries. From the
+# repository root (the callback is imported as recipes.sb3_extras):
 #
 #   python -m rl_zoo3.train --algo ppo --env V2P/PlaceOrange-XHand-v0 --gym-packages v2p_envs \
 #       --conf-file recipes/ppo.yml [-n 2048]
 #
 # rl-zoo3 steps n_envs gymnasium envs in a DummyVecEnv (slower than recipes/train.py's batched
 # env; keep n_envs small) and uses SB3's plain PPO, so the paper's bounds loss (1e-4 on the action
-# mean) is the one value not applied here; recipes/train.py applies it. Keep these values in step
-# with recipes/train.py (tests/test_recipes.py compares them).
+# mean) is the one value not applied there; recipes/train.py applies it. rl-zoo3 reads only the
+# env-id keys, so the `x-` keys (anchors, and train.py's own settings) are invisible to it.
+
+# recipes/train.py only: what rl-zoo3 has no key for, and where the batched env differs
+x-train-py:
+  n_envs: 64              # batched env: the paper's minibatch with 2 minibatches per epoch
+  batch_size: 1024        # the paper's, capped at the rollout size n_steps x n_envs
+  bounds_loss_coef: !!float 1.0e-4
+  early_stop_horizon: 500
+  warmup_fraction: 0.05   # residual warm-up: 5% of the run (rl-zoo3: the fixed warmup_steps)
+  curriculum_start: 2.0   # termination thresholds start at 2x ...
+  curriculum_fraction: 0.5  # ... and reach 1x after this fraction of the run
+  checkpoint_every: 25    # PPO iterations
+  keep_checkpoints: 3
+  eval_every: 10          # PPO iterations between frame-0 evaluations (0: off)
 
 # shared by both stages
 x-ppo-paper: &ppo_paper
@@ -38,6 +53,9 @@ x-imitator: &imitator
         schedule: adaptive
         learning_rate: !!float 5.0e-4
         kl_threshold: 0.008
+        factor: 1.5
+        min_lr: !!float 1.0e-6
+        max_lr: !!float 1.0e-2
 
 # residual policy on the reference replay (env default base): small initial std, warm-up + KL rule
 x-residual: &residual
@@ -49,6 +67,9 @@ x-residual: &residual
         schedule: warmup
         learning_rate: !!float 5.0e-4
         kl_threshold: 0.008
+        factor: 1.5
+        min_lr: !!float 1.0e-6
+        max_lr: !!float 1.0e-2
         warmup_steps: 50000
 
 # imitator ids

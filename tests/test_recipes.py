@@ -130,27 +130,72 @@ def test_bounds_loss_hook_adds_its_gradient(extras):
         assert th.allclose(a, b.grad, atol=1e-6)
 
 
-# ---------------------------------------------------------------- rl-zoo3 YAML
-def test_ppo_yml_matches_train_and_covers_every_id():
-    import yaml
+# ---------------------------------------------------------------- ppo.yml: the one source
+def test_ppo_yml_covers_every_id_for_rl_zoo3(extras):
+    """Every id has an entry rl-zoo3 can read: its keys are rl-zoo3's own or PPO arguments, its
+    strings are the dict(...) expressions rl-zoo3 evaluates, its callback is importable."""
+    import inspect
+
+    from stable_baselines3 import PPO
 
     from v2p_envs.envs.registration import env_table
 
-    train = _load("train")
-    conf = yaml.safe_load((RECIPES / "ppo.yml").read_text())
+    hyperparams = _load("hyperparams")
+    conf = hyperparams.read()
+    ppo_args = set(inspect.signature(PPO.__init__).parameters)
     for env_id, spec in env_table().items():
         hp = conf[env_id]
-        for key in ("gamma", "gae_lambda", "clip_range", "learning_rate", "n_steps", "n_epochs",
-                    "max_grad_norm", "vf_coef"):
-            assert hp[key] == train.PAPER[key], (env_id, key)
-        assert hp["batch_size"] == min(train.PAPER["batch_size"], hp["n_steps"] * hp["n_envs"])
+        assert set(hp) - set(hyperparams.ZOO_KEYS) <= ppo_args, env_id
+        assert hp["batch_size"] <= hp["n_steps"] * hp["n_envs"]
+        policy_kwargs = hyperparams.parse_dict_call(hp["policy_kwargs"])
+        assert policy_kwargs["activation_fn"] == "ELU"
         lr_cb = hp["callback"][0]["recipes.sb3_extras.LearningRateCallback"]
-        assert lr_cb["kl_threshold"] == train.PAPER["kl_threshold"]
+        extras.LearningRateCallback(**lr_cb)  # the arguments rl-zoo3 passes
         residual = spec["stage"] == "residual"
         assert lr_cb["schedule"] == ("warmup" if residual else "adaptive")
-        log_std = train.RESIDUAL_LOG_STD_INIT if residual else train.IMITATOR_LOG_STD_INIT
-        assert f"log_std_init={log_std}" in hp["policy_kwargs"]
-        assert "[256, 512, 128, 64]" in hp["policy_kwargs"] and "nn.ELU" in hp["policy_kwargs"]
+        assert (policy_kwargs["log_std_init"] < -1) == residual
+    assert all(k.startswith("x-") or k in env_table() for k in conf)  # rl-zoo3 ignores x-*
+
+
+@pytest.mark.parametrize("env_id", [ENV_ID, "V2P/Imitate-Shadow-v0"])
+def test_train_reads_its_hyperparameters_from_ppo_yml(env_id):
+    train, hyperparams = _load("train"), _load("hyperparams")
+    hp = hyperparams.load(env_id)
+    config = train.resolve_config(train.parse_args(["--env", env_id]))
+    for key, value in hp["ppo"].items():
+        if key != "batch_size":  # rl-zoo3's cap for its 8 envs; train.py: the paper's
+            assert config["ppo"][key] == value, key
+    recipe = hp["recipe"]
+    assert config["n_envs"] == recipe["n_envs"]
+    assert config["ppo"]["batch_size"] == recipe["batch_size"] == 1024
+    assert config["ppo"]["bounds_loss_coef"] == recipe["bounds_loss_coef"]
+    assert config["ppo"]["policy_kwargs"] == hp["policy_kwargs"]
+    assert config["early_stop_horizon"] == recipe["early_stop_horizon"]
+    assert config["total_timesteps"] == hp["n_timesteps"]
+    lr = config["lr_schedule"]
+    assert {k: lr[k] for k in ("schedule", "learning_rate", "kl_threshold", "factor")} == {
+        k: hp["lr_schedule"][k] for k in ("schedule", "learning_rate", "kl_threshold", "factor")}
+    assert config["vecnormalize"]["clip_obs"] == hp["normalize"]["clip_obs"]
+    assert config["hyperparameters"] == "recipes/ppo.yml"
+
+
+def test_ppo_yml_edits_reach_train_and_flags_override(tmp_path, monkeypatch):
+    train, hyperparams = _load("train"), _load("hyperparams")
+    text = (RECIPES / "ppo.yml").read_text()
+    assert "  gamma: 0.99\n" in text and "  n_envs: 64 " in text
+    edited = tmp_path / "ppo.yml"
+    edited.write_text(text.replace("  gamma: 0.99\n", "  gamma: 0.97\n")
+                      .replace("  n_envs: 64 ", "  n_envs: 16 "))
+    monkeypatch.setattr(hyperparams, "PPO_YML", edited)
+    config = train.resolve_config(train.parse_args(["--env", ENV_ID]))
+    assert config["ppo"]["gamma"] == config["vecnormalize"]["gamma"] == 0.97
+    assert config["n_envs"] == 16
+    config = train.resolve_config(train.parse_args(
+        ["--env", ENV_ID, "--n-envs", "4", "--n-steps", "8", "--log-std-init", "-1.5",
+         "--timesteps", "1000", "--warmup-steps", "100"]))
+    assert (config["n_envs"], config["ppo"]["n_steps"], config["ppo"]["batch_size"]) == (4, 8, 32)
+    assert config["ppo"]["policy_kwargs"]["log_std_init"] == -1.5
+    assert config["total_timesteps"] == 1000 and config["lr_schedule"]["warmup_steps"] == 100
 
 
 # ---------------------------------------------------------------- train / resume / evaluate
@@ -171,15 +216,15 @@ def test_train_resume_evaluate_plot(tmp_path, capsys):
     assert ppo["policy_kwargs"]["log_std_init"] < -1  # residual: starts near the base
     assert config["lr_schedule"]["schedule"] == "warmup"
     assert config["num_timesteps"] == 384 and config["sessions"][0]["status"] == "finished"
-    assert list((run / "checkpoints").glob("step_*.zip"))
+    assert [p.parent.name for p in (run / "checkpoints").glob("step_*/manifest.json")]
     for name in ("model.zip", "vecnormalize.pkl", "config.json", "best.json"):
         assert (run / "best" / name).is_file(), name
     evals = (run / "eval_curve.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in evals[1:]] == [0, 192, 384]
 
-    # a second run into the same folder without --resume is refused
-    with pytest.raises(SystemExit):
-        train.main(["--env", ENV_ID, "--out", str(run), *common])
+    # a second run into the same folder without --resume is refused (one line, exit 2)
+    assert train.main(["--env", ENV_ID, "--out", str(run), *common]) == 2
+    assert "--out" in capsys.readouterr().err
 
     from stable_baselines3 import PPO
 
@@ -208,8 +253,10 @@ def test_train_resume_evaluate_plot(tmp_path, capsys):
     assert int(first["successes"]) == replay["successes"] // 2
     assert float(first["e_t_m"]) == pytest.approx(replay["e_t_m"])
     assert float(first["mean_frames"]) == replay["mean_frames"]
-    assert evaluate.main([str(run / "best"), "--episodes", "1", "--no-replay",
-                          "--out", str(tmp_path / "eval_best")]) == 0
+    assert evaluate.main([str(run / "best"), "--episodes", "1", "--no-replay"]) == 0
+    # the best unit is never written into: its evaluation goes beside the run's
+    assert (run / "eval_best" / "eval.md").is_file() and not (run / "best" / "eval").exists()
+    assert _load("checkpoint").read_unit(run / "best") is not None
 
     png = plot.plot_runs([str(run)], tmp_path / "curve.png")
     assert png.stat().st_size > 10_000
@@ -219,7 +266,7 @@ def test_train_resume_evaluate_plot(tmp_path, capsys):
 def test_interrupt_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
     """Ctrl-C during learn(): model.zip, vecnormalize.pkl and the config are still written."""
     train = _load("train")
-    extras = _load("sb3_extras")
+    callbacks = _load("callbacks")
     calls = {"n": 0}
 
     def interrupt(self):
@@ -227,7 +274,7 @@ def test_interrupt_leaves_a_usable_checkpoint(tmp_path, monkeypatch):
         if calls["n"] == 3:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(extras.CurveCallback, "_on_rollout_start", interrupt)
+    monkeypatch.setattr(callbacks.CurveCallback, "_on_rollout_start", interrupt)
     run = tmp_path / "run"
     code = train.main(["--env", ENV_ID, "--timesteps", "6400", "--n-envs", "2", "--out",
                        str(run), "--no-progress", "--print-every", "0", "--eval-every", "0"])

@@ -35,6 +35,7 @@ import torch
 
 from .demo import HumanDemo, RobotDemo
 from .hands import HandModel, load_hand
+from .human import FINGERS, TIP_INDICES
 from .kinematics import HandKinematics
 from .retarget_solver import LeastSquares
 from .retarget_solver import solve as lm_solve
@@ -48,7 +49,7 @@ SCALE_RANGE = (0.1, 10.0)  # robot / human size factors a retargeting can mean (
 # the track is in another unit or not a hand
 HAND_SPAN_RANGE_M = (0.05, 0.15)
 FINGER_L1 = {"thumb": 1, "index": 5, "middle": 9, "ring": 13, "little": 17}
-FINGER_TIP = {"thumb": 4, "index": 8, "middle": 12, "ring": 16, "little": 20}
+FINGER_TIP = dict(zip(FINGERS, TIP_INDICES, strict=True))
 
 
 @dataclass(frozen=True)

@@ -120,13 +120,9 @@ class ResidualAction(gym.Wrapper):
         return self._augment(obs), info
 
     def step(self, action: np.ndarray):
-        residual = np.asarray(action, dtype=float)
-        if residual.shape != self.action_space.shape:
-            raise ValueError(f"residual action: expected shape {self.action_space.shape}, got "
-                             f"{residual.shape}")
-        if not np.isfinite(residual).all():
-            raise ValueError("residual action: expected finite values, got NaN/inf at index "
-                             f"{int(np.flatnonzero(~np.isfinite(residual))[0])}")
+        from .envs.core import validated_action
+
+        residual = validated_action(action, self.action_space.shape, "residual action")
         combined = np.clip(self._base_action + self.scale * residual, -1.0, 1.0)
         obs, reward, terminated, truncated, info = self.env.step(combined.astype(np.float32))
         return self._augment(obs), reward, terminated, truncated, info

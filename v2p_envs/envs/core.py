@@ -39,6 +39,18 @@ def _clip(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.n
     return np.minimum(np.maximum(x, lo), hi)
 
 
+def validated_action(action: Any, shape: tuple[int, ...], what: str = "action") -> np.ndarray:
+    """``action`` as a float array of ``shape`` with finite values, else a ValueError naming
+    the expected and the received (NaN and inf are refused alike, never clipped)."""
+    out = np.asarray(action, dtype=float)
+    if out.shape != tuple(shape):
+        raise ValueError(f"{what}: expected shape {tuple(shape)}, got {out.shape}")
+    if not np.isfinite(out).all():
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(out))[0])
+        raise ValueError(f"{what}: expected finite values, got {out[bad]} at index {bad}")
+    return out
+
+
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-start included)
 # Simulation time of reference frame 0. MuJoCo resets a diverged data to time 0, so an offset
 # makes every such reset visible as time running backwards (see TrackingCore.physics).

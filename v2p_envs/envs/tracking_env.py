@@ -41,7 +41,7 @@ import numpy as np
 from ..hands import load_hand
 from ..references import DEFAULT_VARIANT
 from ..tasks import get_task
-from .core import CoreConfig, TrackingCore
+from .core import CoreConfig, TrackingCore, validated_action
 from .loading import resolve_references
 
 STAGES = ("imitator", "residual")
@@ -157,13 +157,7 @@ class TrackingEnv(gym.Env):
         return self.core.observe()[0], _info(self.core, None, 0)
 
     def step(self, action: np.ndarray):
-        action = np.asarray(action, dtype=float)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action: expected shape {self.action_space.shape}, got "
-                             f"{action.shape}")
-        if not np.isfinite(action).all():
-            raise ValueError("action: expected finite values, got NaN/inf at index "
-                             f"{int(np.flatnonzero(~np.isfinite(action))[0])}")
+        action = validated_action(action, self.action_space.shape, "action")
         out = self.core.step(action[None])
         obs = self.core.observe(out["state"], out["g"])[0]
         return (obs, float(out["reward"][0]), bool(out["terminated"][0]),

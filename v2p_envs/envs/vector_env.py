@@ -20,7 +20,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..references import DEFAULT_VARIANT
-from .core import CoreConfig
+from .core import CoreConfig, validated_action
 from .tracking_env import _info, make_core, perturbation_option
 
 
@@ -99,14 +99,7 @@ class TrackingVectorEnv(VectorEnv):
                                  "_frame": np.ones(self.num_envs, bool)}
 
     def step(self, actions: np.ndarray):
-        actions = np.asarray(actions, dtype=float)
-        if actions.shape != self.action_space.shape:
-            raise ValueError(f"actions: expected shape {self.action_space.shape}, got "
-                             f"{actions.shape}")
-        if not np.isfinite(actions).all():
-            bad = np.argwhere(~np.isfinite(actions))[0]
-            raise ValueError(f"actions: expected finite values, got NaN/inf (env {bad[0]}, "
-                             f"actuator {bad[1]})")
+        actions = validated_action(actions, self.action_space.shape, "actions")
         if self.residual:
             actions = np.clip(self._base_action + self.scale * actions, -1.0, 1.0)
         out = self.core.step(actions)
