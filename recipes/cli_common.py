@@ -95,6 +95,37 @@ def positive_float(text: str) -> float:
     return value
 
 
+def residual_scale(text: str) -> float | dict[str, float]:
+    """``0.1`` (every actuator) or ``wrist_pos=0.03,wrist_rot=0.1,fingers=0.4`` (per group)."""
+    if "=" not in text:
+        return positive_float(text)
+    groups = ("wrist_pos", "wrist_rot", "fingers")
+    out = {}
+    for item in text.split(","):
+        key, _, value = item.partition("=")
+        if key.strip() not in groups:
+            raise argparse.ArgumentTypeError(
+                f"expected a number or {'=S,'.join(groups)}=S, got {text!r}")
+        out[key.strip()] = positive_float(value)
+    if set(out) != set(groups):
+        raise argparse.ArgumentTypeError(f"expected all of {', '.join(groups)}, got {text!r}")
+    return out
+
+
+def env_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with VALUE a Python literal (``frame0_fraction=0.5``), for CoreConfig."""
+    import ast
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        raise argparse.ArgumentTypeError(f"expected a literal value for {key}, got {value!r}"
+                                         ) from None
+
+
 # ------------------------------------------------------------------ shared checks
 def check_env_id(env_id: str, what: str = "--env") -> dict[str, Any]:
     """The registry entry of ``env_id``, or a UsageError with the closest ids."""

@@ -41,7 +41,15 @@ from cli_common import (  # noqa: E402
     run,
 )
 
-EVAL_KWARGS = ("action_mode", "base", "residual_scale", "reference")
+# env kwargs of a run that only shape its training episodes; every other one (action mode,
+# base, residual scale, reference, physics options) makes the evaluation env match training
+TRAINING_ONLY = ("randomization", "frame0_fraction", "min_start_margin", "n_threads",
+                 "curriculum", "task", "hand", "stage")
+
+
+def eval_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The evaluation env's kwargs from a run's training ``env_kwargs``."""
+    return {k: v for k, v in env_kwargs.items() if k not in TRAINING_ONLY}
 
 
 def parse_args(argv: list[str] | None = None):
@@ -54,6 +62,10 @@ def parse_args(argv: list[str] | None = None):
     p.add_argument("--out", default=None, help="output folder (default <model dir>/eval; "
                    "RUN/eval_best for RUN/best)")
     p.add_argument("--no-replay", action="store_true", help="skip the replay row")
+    p.add_argument("--protocol", choices=("nominal", "robust", "both"), default="both",
+                   help="nominal: the paper's frame-0 episode (deterministic: one episode is "
+                   "all of them); robust: --episodes seeded episodes (seeds --seed.."
+                   "--seed+episodes-1) with a small object offset/yaw, friction and mass each")
     return p.parse_args(argv)
 
 
@@ -98,7 +110,7 @@ def env_kwargs_from_config(model: Path) -> tuple[str | None, dict[str, Any]]:
     except (OSError, ValueError) as exc:
         raise UsageError(str(cfg_path), "train.py's config.json (JSON)", str(cfg_path),
                          f"{exc.__class__.__name__}: {exc}") from None
-    kwargs = {k: v for k, v in cfg.get("env_kwargs", {}).items() if k in EVAL_KWARGS}
+    kwargs = eval_env_kwargs(cfg.get("env_kwargs", {}))
     return cfg.get("env_id"), kwargs
 
 
@@ -157,25 +169,34 @@ def _main(argv: list[str] | None) -> int:
 
     if args.env and cfg_env and args.env != cfg_env:
         print(f"note: the model was trained on {cfg_env}; evaluating on {args.env}")
-    common = {"episodes": args.episodes, "seed": args.seed}
+    protocols = ["nominal", "robust"] if args.protocol == "both" else [args.protocol]
+    episodes = {"nominal": 1, "robust": args.episodes}
+    replay_kwargs = {k: v for k, v in kwargs.items() if k != "base"}
+    replay_name = ("zero-residual replay" if kwargs.get("action_mode", "residual") == "residual"
+                   and "Imitate" not in env_id else "reference actions")
     t0 = time.time()
-    rows = [("trained", evaluate_env(env_id, policy=policy, video=args.video, **common,
-                                     **kwargs))]
+    rows = []
+    for proto in protocols:
+        common = {"episodes": episodes[proto], "seed": args.seed, "protocol": proto}
+        rows.append(("trained", evaluate_env(env_id, policy=policy, video=args.video
+                                             if proto == protocols[0] else None, **common,
+                                             **kwargs)))
+        if not args.no_replay:
+            rows.append((replay_name, evaluate_env(env_id, policy=None, **common,
+                                                   **replay_kwargs)))
     t_policy = time.time() - t0
-    if not args.no_replay:
-        replay_kwargs = {k: v for k, v in kwargs.items() if k != "base"}
-        name = ("zero-residual replay" if kwargs.get("action_mode", "residual") == "residual"
-                and "Imitate" not in env_id else "reference actions")
-        rows.append((name, evaluate_env(env_id, policy=None, **common, **replay_kwargs)))
     table = table_markdown(rows)
     print(table)
-    protocol = "frame 0, no randomisation, deterministic policy"
-    write_text(out / "eval.md", f"{env_id}, {args.episodes} episodes each ({protocol}); "
-               f"model {model}\n\n{table}")
+    protocol = ("deterministic policy from frame 0; nominal: no randomisation (one episode is "
+                f"all of them); robust: {args.episodes} episodes, seeds {args.seed}.."
+                f"{args.seed + args.episodes - 1}, each with its object offset/yaw, friction "
+                "and mass")
+    write_text(out / "eval.md", f"{env_id} ({protocol}); model {model}\n\n{table}")
     records = [{"policy": name, **row.as_dict()} for name, row in rows]
     write_text(out / "eval.json", json.dumps(
         {"env_id": env_id, "model": str(model), "episodes": args.episodes,
-         "randomize": False, "deterministic": True, "env_kwargs": kwargs,
+         "protocols": protocols, "seed": args.seed, "deterministic": True,
+         "env_kwargs": kwargs,
          "policy_eval_s": round(t_policy, 2), "rows": records}, indent=1) + "\n")
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(records[0]))

@@ -46,9 +46,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cli_common import (  # noqa: E402
     Parser,
     UsageError,
+    env_option,
     finite_float,
     int_at_least,
     positive_float,
+    residual_scale,
     run,
 )
 from train_config import plan, resolve_config  # noqa: E402,F401  (resolve_config: tests)
@@ -74,8 +76,18 @@ def parse_args(argv: list[str] | None = None):
                    help="continue the run in --out from its newest complete checkpoint")
     p.add_argument("--reference", default=None,
                    help="reference variant or .npz (default: the env's, full)")
-    p.add_argument("--residual-scale", type=positive_float, default=None,
-                   help="a = base + scale * residual (env default 0.1)")
+    p.add_argument("--residual-scale", type=residual_scale, default=None,
+                   help="a = base + scale * residual: a number, or per actuator group "
+                   "wrist_pos=S,wrist_rot=S,fingers=S (env default 0.1)")
+    p.add_argument("--lr-schedule", choices=("adaptive", "warmup", "constant"), default=None,
+                   help="learning-rate schedule (default: ppo.yml's callback)")
+    p.add_argument("--learning-rate", type=positive_float, default=None,
+                   help="(start) learning rate (default: ppo.yml's)")
+    p.add_argument("--kl-threshold", type=positive_float, default=None,
+                   help="KL target of the adaptive rule (default: ppo.yml's 0.008)")
+    p.add_argument("--env-option", type=env_option, action="append", default=None,
+                   metavar="KEY=VALUE", help="a CoreConfig field of the env (repeatable), e.g. "
+                   "frame0_fraction=0.5")
     p.add_argument("--log-std-init", type=finite_float, default=None,
                    help="initial log std of the policy (default: ppo.yml's policy_kwargs)")
     p.add_argument("--warmup-steps", type=int_at_least(0), default=None,
@@ -258,8 +270,9 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
     early = EarlyStopHorizon(progress, config["early_stop_horizon"], verbose=1)
     evaluator = None
     if config.get("eval_every", 0) > 0:
-        eval_kwargs = {k: v for k, v in config["env_kwargs"].items()
-                       if k in ("action_mode", "base", "residual_scale", "reference")}
+        from evaluate import eval_env_kwargs
+
+        eval_kwargs = eval_env_kwargs(config["env_kwargs"])
         evaluator = FrameZeroEval(config["env_id"], run_dir, progress, eval_kwargs,
                                   every=config["eval_every"], config=config,
                                   verbose=int(args.print_every > 0))

@@ -16,7 +16,8 @@ RUN_KEYS = ("env_id", "stage", "env_kwargs", "curriculum", "n_envs", "seed", "to
             "ppo", "lr_schedule", "vecnormalize")
 # flags that a run's config.json fixes: not accepted with --resume
 FIXED_ON_RESUME = ("base", "reference", "residual_scale", "log_std_init", "warmup_steps",
-                   "curriculum_steps", "n_steps", "n_envs", "seed", "no_randomization")
+                   "curriculum_steps", "n_steps", "n_envs", "seed", "no_randomization",
+                   "lr_schedule", "learning_rate", "kl_threshold", "env_option")
 
 def _check_reference(value: str) -> None:
     if value.endswith(".npz"):
@@ -30,6 +31,19 @@ def _check_reference(value: str) -> None:
         return
     if value not in VARIANTS:
         raise UsageError("--reference", f"one of {', '.join(VARIANTS)} or a .npz file", value)
+
+
+def _check_env_option(key: str, value: Any) -> None:
+    """``--env-option KEY=VALUE``: a CoreConfig field that takes a plain value."""
+    import dataclasses
+
+    from v2p_envs.envs.core import CoreConfig
+
+    plain = {f.name for f in dataclasses.fields(CoreConfig)} - {
+        "scene", "reward", "termination", "curriculum", "randomization", "residual"}
+    if key not in plain:
+        raise UsageError("--env-option", f"KEY=VALUE with KEY one of {', '.join(sorted(plain))}",
+                         f"{key}={value!r}")
 
 
 def resolve_config(args) -> dict[str, Any]:
@@ -75,6 +89,9 @@ def resolve_config(args) -> dict[str, Any]:
         env_kwargs["n_threads"] = args.threads
     if args.no_randomization:
         env_kwargs["randomization"] = None
+    for key, value in args.env_option or []:
+        _check_env_option(key, value)
+        env_kwargs[key] = value
     curriculum_steps = (args.curriculum_steps if args.curriculum_steps is not None
                         else int(recipe.get("curriculum_fraction", 0.5) * timesteps))
     policy_kwargs = dict(hp["policy_kwargs"])
@@ -82,6 +99,13 @@ def resolve_config(args) -> dict[str, Any]:
         policy_kwargs["log_std_init"] = args.log_std_init
     lr = dict(hp["lr_schedule"])
     lr.setdefault("schedule", "adaptive")
+    if args.lr_schedule:
+        lr["schedule"] = args.lr_schedule
+    if args.learning_rate:
+        lr["learning_rate"] = args.learning_rate
+        ppo_yml["learning_rate"] = args.learning_rate
+    if args.kl_threshold:
+        lr["kl_threshold"] = args.kl_threshold
     if lr["schedule"] == "warmup":
         lr["warmup_steps"] = int(args.warmup_steps if args.warmup_steps is not None else max(
             rollout, int(recipe.get("warmup_fraction", 0.05) * timesteps)))

@@ -240,17 +240,22 @@ def test_train_resume_evaluate_plot(tmp_path, capsys):
     assert evaluate.main([str(run), "--episodes", "2", "--out", str(out)]) == 0
     result = json.loads((out / "eval.json").read_text())
     assert result["env_id"] == ENV_ID
-    assert [r["policy"] for r in result["rows"]] == ["trained", "zero-residual replay"]
+    # both protocols: nominal (one deterministic episode), robust (--episodes seeded ones)
+    assert [(r["policy"], r["protocol"]) for r in result["rows"]] == [
+        ("trained", "nominal"), ("zero-residual replay", "nominal"),
+        ("trained", "robust"), ("zero-residual replay", "robust")]
     for row in result["rows"]:
-        assert row["episodes"] == 2 and 0 <= row["successes"] <= 2
+        n = 1 if row["protocol"] == "nominal" else 2
+        assert row["episodes"] == n and 0 <= row["successes"] <= n
         assert row["e_t_m"] is not None and row["e_r_rad"] is not None
+    assert result["rows"][2]["seeds"] == [0, 1]
     assert "| trained |" in (out / "eval.md").read_text()
     assert (out / "eval.csv").read_text().startswith("policy,env_id,")
 
     # the zero-initialised residual: the first frame-0 evaluation is the replay itself
     first = dict(zip(evals[0].split(","), evals[1].split(","), strict=True))
     replay = result["rows"][1]
-    assert int(first["successes"]) == replay["successes"] // 2
+    assert int(first["successes"]) == replay["successes"]
     assert float(first["e_t_m"]) == pytest.approx(replay["e_t_m"])
     assert float(first["mean_frames"]) == replay["mean_frames"]
     assert evaluate.main([str(run / "best"), "--episodes", "1", "--no-replay"]) == 0

@@ -76,6 +76,7 @@ class CoreConfig:
     curriculum: Curriculum = field(default_factory=Curriculum)
     randomization: Randomization | None = field(default_factory=Randomization)
     min_start_margin: int = 16  # RSI starts at least this many frames before the end
+    frame0_fraction: float = 0.0  # training resets at frame 0 instead of RSI, this often
     max_speed: float = 1e3  # m/s or rad/s of any dof beyond which a copy counts as diverged
     obs_limit: float = 1e4  # every observation entry is clipped to +-this
     n_threads: int = 2
@@ -213,6 +214,9 @@ class TrackingCore:
         if start is None:
             hi = max(1, last - self.cfg.min_start_margin)
             start = 0 if eval_mode else int(rng.integers(hi))
+            if not eval_mode and self.cfg.frame0_fraction > 0 and (
+                    rng.uniform() < self.cfg.frame0_fraction):
+                start = 0
         if not 0 <= start < last:
             raise ValueError(f"start frame {start} outside 0..{last - 1}")
         if perturb is not None and self.task is None:
