@@ -1,0 +1,45 @@
+"""recipes/tables.py: two tiny cells, resume skips finished ones, errors are recorded."""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import json
+import sys
+from pathlib import Path
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+def _tables():
+    sys.path.insert(0, str(RECIPES))
+    return importlib.import_module("tables")
+
+
+def test_table_builder_runs_resumes_and_records_errors(tmp_path):
+    tables = _tables()
+    plan = tmp_path / "plan.yml"
+    plan.write_text("- {env_id: V2P/PlaceOrange-XHand-v0, reference: full}\n"
+                    f"- {{env_id: V2P/StackBlocks-XHand-v0, reference: {tmp_path}/nope.npz}}\n")
+    out = tmp_path / "tab"
+    argv = ["--plan", str(plan), "--recipe", "paper", "--steps", "128", "--n-envs", "2",
+            "--episodes", "2", "--out", str(out)]
+    assert tables.main(argv) == 0
+    rows = json.loads((out / "policies.json").read_text())["rows"]
+    assert [r["status"] for r in rows] == ["done", "error"]
+    assert "nope.npz" in rows[1]["error"]  # the train.py error line, kept
+    ok = rows[0]
+    assert ok["policy_nominal_sr"] in (0.0, 1.0) and 0 <= ok["policy_robust_sr"] <= 1
+    assert ok["replay_nominal_frames"] > 0 and ok["reference_frames"] == 168
+    # the three outputs agree
+    with open(out / "policies.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert [r["cell"] for r in table] == [r["cell"] for r in rows]
+    assert float(table[0]["policy_robust_sr"]) == ok["policy_robust_sr"]
+    md = (out / "policies.md").read_text()
+    assert "V2P/PlaceOrange-XHand-v0" in md and "error" in md
+    # resume: the finished cell is skipped (its state untouched), the failed one is retried
+    cell = out / "cells" / rows[0]["cell"] / "cell.json"
+    before = cell.read_text()
+    assert tables.main(argv) == 0
+    assert cell.read_text() == before
