@@ -26,7 +26,7 @@ import numpy as np
 
 from ..demo import RobotDemo
 from ..rotations import matrix_angle, object_rotation_error
-from ..sim.scene import SceneConfig
+from ..sim.scene import PHYSICS_DT_S, SceneConfig
 from ..sim.tracking_scene import TrackingScene, TrackingSceneConfig
 from . import rewards as R
 from .observation import Observation
@@ -64,7 +64,7 @@ class CoreConfig:
     ``gymnasium.make`` keyword arguments."""
 
     residual: bool = True  # residual stage: object terms, contact reward, friction 2.0
-    physics_dt_s: float = 0.002  # rounded so a control step has whole substeps
+    physics_dt_s: float = PHYSICS_DT_S  # rounded so a control step has whole substeps
     control_decimation: int = 1  # control steps per reference frame (targets interpolated)
     hand_friction: float | None = None  # None: the paper's 2.0 (residual) / 4.0 (imitator)
     object_friction: float = 2.0

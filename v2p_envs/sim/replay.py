@@ -28,14 +28,14 @@ import numpy as np
 from ..demo import RobotDemo
 from ..rotations import geodesic_angle
 from ..tasks import SUCCESS_POS_M, SUCCESS_ROT_RAD
-from .scene import SceneConfig, build_scene
+from .scene import PHYSICS_DT_S, SceneConfig, build_scene
 
 
 @dataclass(frozen=True)
 class ReplayConfig:
     """Physics of a replay. ``physics_dt_s`` is rounded so each control step has whole substeps."""
 
-    physics_dt_s: float = 0.002
+    physics_dt_s: float = PHYSICS_DT_S
     hand_friction: float = 2.0
     object_friction: float = 2.0
     settle_steps: int = 0  # physics steps at frame 0 before the replay starts

@@ -32,6 +32,10 @@ def _route_mujoco_warnings() -> None:
 
 _route_mujoco_warnings()
 
+# Physics step of the environments, the replay and C2 (``CoreConfig`` / ``ReplayConfig``
+# ``physics_dt_s``; each control step is split into whole substeps of about this length).
+PHYSICS_DT_S = 0.002
+
 
 @dataclass(frozen=True)
 class SceneConfig:
@@ -48,6 +52,17 @@ class SceneConfig:
     # MuJoCo's post-solve no-slip pass: removes the creep of held objects in soft contacts (the
     # microphone's power grasp keeps it upright through its release only with it); 0 = off
     noslip_iterations: int = 3
+    # Constraint solver (MuJoCo's ``opt.iterations``, ``opt.tolerance``, ``opt.ls_iterations``)
+    # and friction cone ("elliptic" or "pyramidal").
+    solver_iterations: int = 100
+    solver_tolerance: float = 1e-8
+    ls_iterations: int = 50
+    cone: str = "elliptic"
+    # Collision filters: ``hand_self_collision=False`` excludes every pair of hand bodies (the
+    # fingers then pass through each other; the hand's own MJCF excludes only some pairs).
+    hand_self_collision: bool = True
+    # MuJoCo ``mjDSBL_*`` flags to set, by lower-case name without the prefix ("warmstart", ...).
+    disable: tuple[str, ...] = ()
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     # Floating-wrist PD (the arm that carries the hand): critically damped at ``wrist_omega``
     # rad/s for the hand's own mass and inertia plus a held payload of ``wrist_payload_kg`` at
@@ -73,9 +88,15 @@ def _base_spec(config: SceneConfig) -> mujoco.MjSpec:
     spec.option.timestep = config.timestep_s
     spec.option.gravity = config.gravity
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.cone = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC,
+                        "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}[config.cone]
     spec.option.impratio = config.impratio
     spec.option.noslip_iterations = config.noslip_iterations
+    spec.option.iterations = config.solver_iterations
+    spec.option.tolerance = config.solver_tolerance
+    spec.option.ls_iterations = config.ls_iterations
+    for flag in config.disable:
+        spec.option.disableflags |= int(getattr(mujoco.mjtDisableBit, f"mjDSBL_{flag.upper()}"))
     spec.visual.quality.shadowsize = config.shadow_size
     spec.visual.global_.offwidth = config.offscreen_size[0]
     spec.visual.global_.offheight = config.offscreen_size[1]
@@ -198,7 +219,17 @@ def build_scene(
         info.hand_prefix = hand.attach(spec, prefix=hand_prefix)
         if config.wrist_omega_rad_s is not None:
             _set_wrist_gains(spec, hand, hand_prefix, config)
+        if not config.hand_self_collision:
+            _exclude_hand_pairs(spec, info.hand_prefix or hand_prefix)
     return spec, info
+
+
+def _exclude_hand_pairs(spec: mujoco.MjSpec, prefix: str) -> None:
+    """Exclude contacts between every pair of the hand's bodies (``spec.add_exclude``)."""
+    bodies = [b.name for b in spec.bodies if b.name.startswith(prefix)]
+    for i, a in enumerate(bodies):
+        for b in bodies[i + 1:]:
+            spec.add_exclude(bodyname1=a, bodyname2=b)
 
 
 def wrist_gains(hand: object, config: SceneConfig) -> dict[str, list[float]]:

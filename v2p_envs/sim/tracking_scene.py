@@ -22,7 +22,7 @@ import numpy as np
 from ..demo import RobotDemo
 from .reference_bank import ReferenceBank
 from .replay import reference_controls
-from .scene import SceneConfig, build_scene
+from .scene import PHYSICS_DT_S, SceneConfig, build_scene
 
 # Wrist action ranges: world position box (m) and Euler hinge range (rad); the fingers use their
 # joint (actuator control) ranges. Wide enough for every shipped reference (tests check): z from
@@ -37,7 +37,7 @@ class TrackingSceneConfig:
     """Physics of a tracking scene. ``physics_dt_s`` is rounded so that a control step (one
     reference frame, or ``1 / control_decimation`` of one) has whole substeps."""
 
-    physics_dt_s: float = 0.002
+    physics_dt_s: float = PHYSICS_DT_S
     control_decimation: int = 1  # control steps per reference frame (targets interpolated)
     hand_friction: float = 2.0
     object_friction: float = 2.0

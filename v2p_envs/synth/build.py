@@ -60,16 +60,16 @@ def gt_geometry(demo: HumanDemo) -> dict[str, float]:
             "contact_tip_distance_max_mm": float(pads_arr.max())}
 
 
-def replay_check(human: HumanDemo, truth: HumanDemo, squeeze_m: float = SQUEEZE_DEPTH_M
-                 ) -> dict[str, Any]:
+def replay_check(human: HumanDemo, truth: HumanDemo, squeeze_m: float = SQUEEZE_DEPTH_M,
+                 config: Any = None) -> dict[str, Any]:
     """Retarget ``human`` (tips squeezed into the object where ``truth`` has contact) to
-    Arti-MANO and replay it against ``truth``'s object path."""
+    Arti-MANO and replay it against ``truth``'s object path (``config``: a ``ReplayConfig``)."""
     from ..retarget import Retargeter
     from ..sim.replay import replay
 
     target = squeezed(human.replace(contact=truth.contact), squeeze_m)
     robot = Retargeter("arti_mano", side=human.side)(target)
-    result = replay(robot, object_reference=truth.object_pose)
+    result = replay(robot, config, object_reference=truth.object_pose)
     out = result.summary()
     out["retarget_tip_error_mean_mm"] = robot.quality["retarget"]["tip_error_mean_mm"]
     return out
