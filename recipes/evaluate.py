@@ -117,7 +117,7 @@ def env_kwargs_from_config(model: Path) -> tuple[str | None, dict[str, Any]]:
 def _load_policy(model: Path):
     """The policy of ``model`` with the ``vecnormalize.pkl`` beside the file it resolves to
     (a run's ``model.zip`` links into its newest checkpoint: both come from that one)."""
-    from v2p_envs.wrappers import SB3Base
+    from v2p_envs.envs.wrappers import SB3Base
 
     resolved = model.resolve()
     stats = resolved.parent / "vecnormalize.pkl"

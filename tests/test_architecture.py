@@ -25,7 +25,7 @@ LAYERS: dict[str, int] = {
     # 2 stages: demo -> demo
     **dict.fromkeys(("retarget", "retarget_solver", "squeeze", "refine", "perception"), 2),
     "pipeline": 3,  # the chains that build references
-    **dict.fromkeys(("envs", "wrappers"), 4),  # load references and run them
+    "envs": 4,  # load references and run them
     "synth": 5,  # ground-truth synthesis: a user of the stages
     **dict.fromkeys(("cli", "cli_envs"), 6),
 }

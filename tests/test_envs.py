@@ -12,8 +12,8 @@ from v2p_envs.envs import rewards as R
 from v2p_envs.envs.registration import HAND_ENV_NAMES, TASK_ENV_NAMES, env_table
 from v2p_envs.envs.termination import GRACE_STEPS
 from v2p_envs.envs.vector_env import TrackingVectorEnv
+from v2p_envs.envs.wrappers import ResidualAction
 from v2p_envs.references import MissingReferenceError, load_reference, reference_path
-from v2p_envs.wrappers import ResidualAction
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ _LAZY = {
     "CoreConfig": ".core", "TrackingCore": ".core", "Randomization": ".randomize",
     "Curriculum": ".termination", "TrackingEnv": ".tracking_env",
     "TrackingVectorEnv": ".vector_env", "make_env": ".registration",
-    "env_table": ".registration",
+    "env_table": ".registration", "ResidualAction": ".wrappers", "SB3Base": ".wrappers",
 }
 __all__ = sorted(_LAZY)
 

@@ -105,7 +105,7 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
 
 
 def _is_residual(env: Any) -> bool:
-    from ..wrappers import ResidualAction
+    from .wrappers import ResidualAction
 
     while hasattr(env, "env"):
         if isinstance(env, ResidualAction):

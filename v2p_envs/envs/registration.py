@@ -40,8 +40,8 @@ def env_table() -> dict[str, dict[str, Any]]:
 def make_env(action_mode: str = "absolute", base: Any = "reference",
              residual_scale: float | dict[str, float] = 0.1, **kwargs: Any) -> gym.Env:
     """Entry point of every id: a TrackingEnv, wrapped in ResidualAction in residual mode."""
-    from ..wrappers import ResidualAction
     from .tracking_env import TrackingEnv
+    from .wrappers import ResidualAction
 
     if action_mode not in ACTION_MODES:
         raise ValueError(f"unknown action_mode {action_mode!r}; expected one of {ACTION_MODES}")

@@ -44,12 +44,12 @@ class TrackingVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.eval_mode = bool(eval_mode)
         self.residual = action_mode == "residual"
-        from ..wrappers import residual_scale_vector
+        from .wrappers import residual_scale_vector
 
         self.scale = residual_scale_vector(residual_scale, self.core.model.nu)
         self.base = None if (isinstance(base, str) and base == "reference") else base
         if self.residual and self.base is not None and not callable(self.base):
-            from ..wrappers import SB3Base
+            from .wrappers import SB3Base
 
             single = SB3Base(base)
             self.base = lambda obs: np.stack([single(o) for o in obs])

@@ -120,7 +120,7 @@ class ResidualAction(gym.Wrapper):
         return self._augment(obs), info
 
     def step(self, action: np.ndarray):
-        from .envs.core import validated_action
+        from .core import validated_action
 
         residual = validated_action(action, self.action_space.shape, "residual action")
         combined = np.clip(self._base_action + self.scale * residual, -1.0, 1.0)
