@@ -18,10 +18,10 @@ import platform
 from pathlib import Path
 
 from v2p_envs.demo import HumanDemo
+from v2p_envs.io import file_sha256
 from v2p_envs.paths import data_dir
 from v2p_envs.refine import refine_geometric
 from v2p_envs.refine.report import check_targets, markdown_table, task_report
-from v2p_envs.refine.run import file_sha256
 from v2p_envs.tasks import TASK_NAMES
 
 

@@ -22,7 +22,6 @@ to the rows at or before its env steps (TensorBoard event files are left as they
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import os
@@ -35,7 +34,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from v2p_envs.io import FILE_MODE, atomic_path, remove_stale_temps, write_json, write_text
+from v2p_envs.io import (
+    FILE_MODE,
+    atomic_path,
+    file_sha256,
+    remove_stale_temps,
+    write_json,
+    write_text,
+)
 
 MANIFEST = "manifest.json"
 CHECKPOINTS = "checkpoints"
@@ -70,17 +76,9 @@ class Checkpoint:
 
 
 # ------------------------------------------------------------------ units
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def write_manifest(folder: Path, meta: dict[str, Any]) -> Path:
     """``folder/manifest.json``: ``meta`` plus the size and hash of every other file."""
-    files = {p.name: {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+    files = {p.name: {"bytes": p.stat().st_size, "sha256": file_sha256(p)}
              for p in sorted(Path(folder).iterdir()) if p.is_file() and p.name != MANIFEST}
     return write_json(Path(folder) / MANIFEST, {"format": FORMAT, **meta, "files": files})
 
@@ -92,7 +90,7 @@ def read_unit(folder: Path) -> Checkpoint | None:
         manifest = json.loads((Path(folder) / MANIFEST).read_text())
         for name, meta in manifest["files"].items():
             path = Path(folder) / name
-            if path.stat().st_size != meta["bytes"] or _sha256(path) != meta["sha256"]:
+            if path.stat().st_size != meta["bytes"] or file_sha256(path) != meta["sha256"]:
                 return None
         int(manifest["env_steps"]), int(manifest["iteration"])
     except (OSError, ValueError, KeyError, TypeError):

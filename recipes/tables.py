@@ -147,30 +147,34 @@ def run_cell(cell: dict[str, str], args, flags: list[str]) -> dict[str, Any]:
         if args.n_envs:
             train += ["--n-envs", str(args.n_envs)]
     t0 = time.time()
-    code = _child(train, log)
-    if code in (130, 143, -signal.SIGINT, -signal.SIGTERM):
-        write_json(state_path, {**state, "status": "interrupted"})
-        raise Stop(130 if code in (130, -signal.SIGINT) else 143)
-    if code != 0:
-        state.update(status="error", error=_tail(log), returncode=code)
-        write_json(state_path, state)
+    if not _step_ok(_child(train, log), state, state_path, log):
         return state
     state["train_s"] = round(time.time() - t0, 1)
     evaluation = folder / "eval"
-    code = _child([sys.executable, str(RECIPES / "evaluate.py"), str(run_dir / "best"),
-                   "--episodes", str(args.episodes), "--seed", str(args.seed),
-                   "--out", str(evaluation)], log)
-    if code in (130, 143, -signal.SIGINT, -signal.SIGTERM):
-        write_json(state_path, {**state, "status": "interrupted"})
-        raise Stop(130 if code in (130, -signal.SIGINT) else 143)
-    if code != 0:
-        state.update(status="error", error=_tail(log), returncode=code)
-        write_json(state_path, state)
+    evaluate = [sys.executable, str(RECIPES / "evaluate.py"), str(run_dir / "best"),
+                "--episodes", str(args.episodes), "--seed", str(args.seed),
+                "--out", str(evaluation)]
+    if not _step_ok(_child(evaluate, log), state, state_path, log):
         return state
     state.update(status="done", results=_results(evaluation / "eval.json"),
                  training=_training(run_dir / "config.json"))
     write_json(state_path, state)
     return state
+
+
+def _step_ok(code: int, state: dict[str, Any], state_path: Path, log: Path) -> bool:
+    """A child's exit code: 0 -> True; a signal -> the cell is interrupted and :class:`Stop`
+    is raised; anything else -> the cell records its error (False)."""
+    from v2p_envs.io import write_json
+
+    if code in (130, 143, -signal.SIGINT, -signal.SIGTERM):
+        write_json(state_path, {**state, "status": "interrupted"})
+        raise Stop(130 if code in (130, -signal.SIGINT) else 143)
+    if code != 0:
+        state.update(status="error", error=_tail(log), returncode=code)
+        write_json(state_path, state)
+        return False
+    return True
 
 
 def _tail(log: Path, lines: int = 3) -> str:

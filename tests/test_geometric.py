@@ -379,7 +379,8 @@ def test_refinement_pulls_raw_onto_object() -> None:
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_shipped_refined_matches_raw_file(task: str) -> None:
     """The shipped refined demo records the hash of the shipped raw file it came from."""
-    from v2p_envs.refine.run import file_sha256, recorded_raw_sha
+    from v2p_envs.io import file_sha256
+    from v2p_envs.refine.run import recorded_raw_sha
 
     path = TRAJ / task / "human_refined.npz"
     if not path.is_file():
@@ -393,7 +394,7 @@ def test_shipped_refined_matches_raw_file(task: str) -> None:
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_shipped_refined_is_a_regeneration(task: str) -> None:
     """Determinism: refining the shipped raw file again gives the shipped refined file."""
-    from v2p_envs.refine.run import file_sha256
+    from v2p_envs.io import file_sha256
 
     shipped = HumanDemo.load(TRAJ / task / "human_refined.npz")
     raw_path = TRAJ / task / "human_raw.npz"

@@ -3,7 +3,6 @@ the rl-zoo3 YAML and the demo's training part. Kept short: a few hundred env ste
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -12,23 +11,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch as th
+from recipe_modules import RECIPES
+from recipe_modules import load_recipe as _load
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 ENV_ID = "V2P/PlaceOrange-XHand-v0"
 
 
-def _load(name: str):
-    """A recipes/ script as a module (recipes/ is not a package; the scripts import each other
-    by name, so their folder goes on sys.path as when they run)."""
-    if str(RECIPES) not in sys.path:
-        sys.path.insert(0, str(RECIPES))
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
@@ -310,8 +298,6 @@ def test_demo_training_part(tmp_path, capsys):
 @pytest.mark.parametrize("script", ["train.py", "evaluate.py", "plot.py", "demo.py"])
 def test_recipe_help_renders(script):
     import subprocess
-    import sys
-    from pathlib import Path
 
     path = Path(__file__).resolve().parents[1] / "recipes" / script
     out = subprocess.run([sys.executable, str(path), "--help"], capture_output=True, text=True)

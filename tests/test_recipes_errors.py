@@ -4,7 +4,6 @@ argument or file, the expected and the received value, exits 2, shows no traceba
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -13,21 +12,12 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from recipe_modules import RECIPES
+from recipe_modules import load_recipe as _load
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 ENV_ID = "V2P/PlaceOrange-XHand-v0"
 
 
-def _load(name: str):
-    if str(RECIPES) not in sys.path:
-        sys.path.insert(0, str(RECIPES))
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, RECIPES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def _one_line_error(capsys, script: str, *needles: str) -> str:

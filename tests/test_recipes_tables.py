@@ -3,17 +3,13 @@
 from __future__ import annotations
 
 import csv
-import importlib
 import json
-import sys
-from pathlib import Path
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+from recipe_modules import load_recipe
 
 
 def _tables():
-    sys.path.insert(0, str(RECIPES))
-    return importlib.import_module("tables")
+    return load_recipe("tables")
 
 
 def test_table_builder_runs_resumes_and_records_errors(tmp_path):

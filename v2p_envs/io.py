@@ -21,8 +21,8 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["FILE_MODE", "atomic_path", "atomic_write", "jsonable", "remove_stale_temps",
-           "write_json", "write_text"]
+__all__ = ["FILE_MODE", "atomic_path", "atomic_write", "file_sha256", "jsonable",
+           "remove_stale_temps", "write_json", "write_text"]
 
 
 def _umask() -> int:
@@ -109,3 +109,14 @@ def remove_stale_temps(folder: str | os.PathLike) -> list[Path]:
     for p in stale:
         p.unlink(missing_ok=True)
     return stale
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """sha256 (hex) of a file's bytes, read in 1 MiB blocks."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

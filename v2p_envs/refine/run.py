@@ -4,7 +4,6 @@ in ``<out>``) and PNG overlays."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -13,21 +12,13 @@ from typing import Any
 import numpy as np
 
 from v2p_envs.demo import HumanDemo
+from v2p_envs.io import file_sha256
 from v2p_envs.refine.config import STAGES, GeometricConfig
 from v2p_envs.refine.geometric import STAGE_NAME, refine_geometric
 from v2p_envs.refine.report import overlay_png, task_report, write_report
 
 RAW_NAME, GT_NAME, REFINED_NAME = "human_raw.npz", "human_gt.npz", "human_refined.npz"
 REPORT_STEM = "refine_report"
-
-
-def file_sha256(path: Path) -> str:
-    """sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def parse_stages(text: str) -> tuple[str, ...]:
