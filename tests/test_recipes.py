@@ -292,6 +292,9 @@ def test_demo_training_part(tmp_path, capsys):
                       "--no-progress"]) == 0
     assert (out / "curve.png").is_file()
     assert (out / "run" / "eval" / "eval.md").is_file()
+    assert "zero-residual replay" in (out / "run" / "eval_best" / "eval.md").read_text()
+    config = json.loads((out / "run" / "config.json").read_text())
+    assert config["env_kwargs"]["residual_scale"]["fingers"] == 0.4  # the grouped recipe
     assert "zero-residual replay" in capsys.readouterr().out
 
 

@@ -290,7 +290,7 @@ def add_parsers(sub: Any) -> None:
                    help="shipped task demo to retarget")
     p.add_argument("--env", type=env_id_arg, default="V2P/PlaceOrange-XHand-v0",
                    help="env of the training run")
-    p.add_argument("--train-steps", type=nonnegative_int, default=30_720,
+    p.add_argument("--train-steps", type=nonnegative_int, default=266_240,
                    help="env steps of the residual PPO run (0: skip training)")
 
 
