@@ -30,10 +30,18 @@ def test_gt_reference_build_is_resumable_and_reproduces_the_shipped_file(root, v
     (path,) = build_references(plan, root, progress=False)
     assert path == reference_path("place_orange", "inspire", variant, root)
     assert build_references(plan, root, progress=False) == []  # up to date: skipped
-    shipped = RobotDemo.load(reference_path("place_orange", "inspire", variant))
     built = RobotDemo.load(path)
-    np.testing.assert_array_equal(built.qpos, shipped.qpos)
-    np.testing.assert_array_equal(built.target_qpos, shipped.target_qpos)
+    # deterministic on one machine: a forced rebuild is bit-identical
+    (again,) = build_references(plan, root, force=True, progress=False)
+    np.testing.assert_array_equal(RobotDemo.load(again).qpos, built.qpos)
+    np.testing.assert_array_equal(RobotDemo.load(again).target_qpos, built.target_qpos)
+    # across machines only close: float64 kernels round differently (AVX2 vs AVX-512), the
+    # retarget's solve carries 1e-16 into 1.4e-3 rad and C2's discrete decisions further (the
+    # shipped files were built on another CPU; measured on this one: 1.4e-3 / 3.4e-2 rad)
+    shipped = RobotDemo.load(reference_path("place_orange", "inspire", variant))
+    tol = {"gt_no_c2": 5e-3, "gt": 0.1}[variant]
+    np.testing.assert_allclose(built.qpos, shipped.qpos, atol=tol, rtol=0)
+    np.testing.assert_allclose(built.target_qpos, shipped.target_qpos, atol=tol, rtol=0)
     path.write_bytes(b"not an npz")  # a corrupt file is rebuilt, not trusted
     assert build_references(plan, root, progress=False) == [path]
     RobotDemo.load(path)

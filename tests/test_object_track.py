@@ -80,7 +80,8 @@ def test_c1_and_its_ablation_run_on_the_consolidated_track():
     np.testing.assert_array_equal(ablation.object_pose, expected.object_pose)
     np.testing.assert_array_equal(ablation.wrist_pos, raw.wrist_pos)
     shipped = HumanDemo.load(data_dir("trajectories") / "hammer" / "human_refined.npz")
-    np.testing.assert_array_equal(shipped.object_pose, expected.object_pose)
+    # the shipped file was made on another CPU: float64 kernels differ in the last bits
+    np.testing.assert_allclose(shipped.object_pose, expected.object_pose, atol=1e-12, rtol=0)
 
 
 def test_a_rest_on_another_object_touches_it_and_nothing_interpenetrates():

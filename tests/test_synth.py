@@ -80,12 +80,18 @@ def test_gt_demo_closes_then_holds_before_lifting(orange):
     assert wrist.max() < 0.02  # m per frame: no jumps anywhere (the old clearance back-off)
 
 
-def test_shipped_files_regenerate_identically(orange):
+def test_shipped_files_regenerate(orange):
+    again = _orange_demo()  # deterministic on one machine: bit-identical
+    for name in ("wrist_pos", "wrist_quat", "keypoints", "hand_pose", "object_pose"):
+        np.testing.assert_array_equal(getattr(orange, name), getattr(again, name), err_msg=name)
     folder = data_dir("trajectories") / "place_orange"
     shipped = HumanDemo.load(folder / "human_gt.npz")
-    for name in ("wrist_pos", "wrist_quat", "keypoints", "hand_pose", "object_pose"):
-        np.testing.assert_allclose(getattr(orange, name), getattr(shipped, name), atol=1e-7,
-                                   err_msg=name)
+    # across machines within 0.5 mm / 5 mrad: the grasp closure's Adam steps turn the last bits
+    # of torch's float64 kernels (AVX2 vs AVX-512) into up to 1.3e-4 m (measured, 8 tasks)
+    for name, tol in (("wrist_pos", 1e-6), ("wrist_quat", 1e-6), ("keypoints", 5e-4),
+                      ("hand_pose", 5e-3), ("object_pose", 1e-9)):
+        np.testing.assert_allclose(getattr(orange, name), getattr(shipped, name), atol=tol,
+                                   rtol=0, err_msg=name)
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["seed"] == 0 and manifest["n_frames"] == orange.n_frames
 
