@@ -84,3 +84,19 @@ def test_c1_variant_is_rebuilt_when_the_refined_demo_changes(root):
     history = again.history[:-1] + ({**again.history[-1], "timings_s": {"total_s": -1.0}},)
     again.replace(history=history).save(refined_path)
     assert build_references(plan, root, progress=False) == []
+
+
+def test_every_shipped_squeezed_variant_has_its_squeeze_phase():
+    """Variants with C2 (full, gt, no_c1) carry squeezed PD targets; the rest have none."""
+    from v2p_envs.tasks import TASK_NAMES
+
+    for task in TASK_NAMES:
+        for hand in ("xhand", "allegro", "inspire", "shadow", "arti_mano"):
+            variants = ("full", "gt", "gt_no_c2") + (
+                ("no_c1", "no_c2", "raw") if hand == "xhand" else ())
+            for variant in variants:
+                robot = RobotDemo.load(reference_path(task, hand, variant))
+                stages = [h["stage"] for h in robot.history]
+                squeezed = variant in ("full", "gt", "gt_no_c2", "no_c1")
+                assert ("squeeze_phase" in stages) == squeezed, (task, hand, variant, stages)
+                assert (robot.target_qpos is not None) == squeezed, (task, hand, variant)
