@@ -47,7 +47,8 @@ def validated_action(action: Any, shape: tuple[int, ...], what: str = "action") 
         raise ValueError(f"{what}: expected shape {tuple(shape)}, got {out.shape}")
     if not np.isfinite(out).all():
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(out))[0])
-        raise ValueError(f"{what}: expected finite values, got {out[bad]} at index {bad}")
+        raise ValueError(f"{what}: expected finite values, got NaN/inf ({out[bad]} at index "
+                         f"{bad})")
     return out
 
 
