@@ -393,14 +393,24 @@ def test_shipped_refined_matches_raw_file(task: str) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_shipped_refined_is_a_regeneration(task: str) -> None:
-    """Determinism: refining the shipped raw file again gives the shipped refined file."""
+    """Determinism: refining the shipped raw file twice gives the same demo bit for bit; the
+    shipped refined file is that demo as made on another CPU.
+
+    Across CPUs only close: torch's float64 kernels round differently (AVX2 vs AVX-512) and
+    C1's accept/reject and contact decisions amplify it (measured on an AVX2 machine against the
+    shipped files, the same at the previous commit: wrist up to 22 mm on hold_microphone, 12-13
+    mm on stack_blocks and use_brush, < 3 mm on the others)."""
     from v2p_envs.io import file_sha256
 
     shipped = HumanDemo.load(TRAJ / task / "human_refined.npz")
     raw_path = TRAJ / task / "human_raw.npz"
     again = refine_geometric(HumanDemo.load(raw_path), raw_file_sha256=file_sha256(raw_path))
+    twice = refine_geometric(HumanDemo.load(raw_path), raw_file_sha256=file_sha256(raw_path))
     for f in ("wrist_pos", "wrist_quat", "hand_pose", "keypoints", "contact"):
-        np.testing.assert_allclose(getattr(again.demo, f), getattr(shipped, f), atol=1e-9)
+        np.testing.assert_array_equal(getattr(again.demo, f), getattr(twice.demo, f))
+    np.testing.assert_allclose(again.demo.wrist_pos, shipped.wrist_pos, atol=0.03, rtol=0)
+    agree = (again.demo.contact.any(1) == shipped.contact.any(1)).mean()
+    assert agree >= 0.9, f"contact frames agree on {agree:.0%} only"
 
 
 def test_determinism_on_a_clip(orange_gt: HumanDemo) -> None:
