@@ -1,15 +1,17 @@
 #!/usr/bin/env python
 """The training half of ``v2p demo``: a short residual PPO run, its evaluation table and curve.
 
-    python recipes/demo.py -o out/demo/train [--env V2P/StackBlocks-XHand-v0]
+    python recipes/demo.py -o out/demo/train [--env V2P/PlaceOrange-XHand-v0]
         [--recipe grouped] [--timesteps 266240]
 
 Runs ``train.py`` with a recipe of ``variants.yml`` (a fresh run in ``OUT/run``, replacing an
 old one), ``evaluate.py`` (the best policy and the zero-residual replay, both protocols:
 ``OUT/run/eval_best/eval.md``; the last policy: ``OUT/run/eval/eval.md``) and ``plot.py``
-(``OUT/curve.png``) in this process. The default pair is one whose zero-residual replay drops
-the block when the hand lifts it (frame 70 of 168); the grouped residual learns to grip it and
-succeeds from frame 0 after ~246k env steps (recipes/README.md), about 6 minutes on 2 cores.
+(``OUT/curve.png``) in this process. On the default pair the zero-residual replay loses the
+orange at frame 166 of 168 (it rolls on the plate after the release); the grouped residual
+succeeds from frame 0 from ~205k env steps on (measured: best 168/168 nominal, robust 3/10 vs
+the replay's 1/10; about 6 minutes on 2 cores). StackBlocks-XHand shows a larger gap
+(recipes/README.md) at the same budget.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from cli_common import run as run_cli  # noqa: E402
 def _main(argv: list[str] | None) -> int:
     p = Parser(prog="demo.py", description=__doc__.splitlines()[0])
     p.add_argument("-o", "--output", default="out/demo/train", help="output folder")
-    p.add_argument("--env", default="V2P/StackBlocks-XHand-v0")
+    p.add_argument("--env", default="V2P/PlaceOrange-XHand-v0")
     p.add_argument("--recipe", default="grouped", help="a recipe of recipes/variants.yml")
     p.add_argument("--timesteps", type=int_at_least(1), default=266_240)
     p.add_argument("--n-envs", type=int_at_least(1), default=64)
