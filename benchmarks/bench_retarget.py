@@ -41,11 +41,11 @@ from scipy.optimize import minimize
 from tqdm import tqdm
 
 from v2p_envs.demo import HumanDemo
+from v2p_envs.hand_motion import DetectorTrack, detector_track, random_hand_motion
 from v2p_envs.hands import HAND_NAMES, HandModel
 from v2p_envs.retarget import Retargeter, human_demo_from_keypoints
 from v2p_envs.rotations import geodesic_angle, quat_to_matrix
 from v2p_envs.sim.floating_base import wrist_pose_from_qpos
-from v2p_envs.synth.hand_motion import DetectorTrack, detector_track, random_hand_motion
 
 FPS = 30.0
 TARGETS = {"warm_fps": 2000.0, "speedup": 10.0, "tip_mm": 12.0, "tip_mm_arti_mano": 2.0,

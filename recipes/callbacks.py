@@ -313,7 +313,8 @@ class FrameZeroEval(_Base):
         steps = self.progress.env_steps
         row = evaluate_env(self.env_id, episodes=self.episodes, policy=policy, randomize=False,
                            **self.env_kwargs)
-        e_t = row.e_t_m if row.e_t_m is not None else 0.0
+        # ties broken by the object error (residual) or the fingertip error (imitator)
+        e_t = row.e_t_m if row.e_t_m is not None else (row.tracking or {}).get("tips_m", 0.0)
         key = (row.success_rate, row.mean_frames, -e_t)
         improved = self.best_key is None or key > tuple(self.best_key)
         if improved:

@@ -105,6 +105,17 @@ def parse_args(argv: list[str] | None = None):
     p.add_argument("--eval-every", type=int_at_least(0), default=None,
                    help="frame-0 evaluation (and best/ policy) every N PPO iterations "
                    "(default 10; 0: off)")
+    p.add_argument("--bc-steps", type=int_at_least(0), default=None,
+                   help="imitator: env steps of noisy reference replay to clone into the policy "
+                   "before PPO (bc.py; default 0: PPO from scratch, the paper's)")
+    p.add_argument("--bc-epochs", type=int_at_least(1), default=None,
+                   help="imitator warm start: epochs of the MSE fit (default 60)")
+    p.add_argument("--bc-noise", type=positive_float, default=None,
+                   help="imitator warm start: std of the action noise while collecting "
+                   "(default 0.02 of the action range)")
+    p.add_argument("--bc-std", type=residual_scale, default=None,
+                   help="imitator warm start: the policy's exploration std after it, per group "
+                   "wrist_pos=S,wrist_rot=S,fingers=S (default 0.005,0.005,0.03)")
     p.add_argument("--threads", type=int_at_least(1), default=None,
                    help="physics threads of the batched env (mjbatch; default 2)")
     p.add_argument("--torch-threads", type=int_at_least(1), default=1,
@@ -144,6 +155,28 @@ def build_model(config: dict[str, Any], env):
         nn.init.zeros_(model.policy.action_net.weight)
         nn.init.zeros_(model.policy.action_net.bias)
     return model
+
+
+def _warm_start(model, env, venv, config: dict[str, Any]) -> dict[str, Any]:
+    """The imitator's behaviour-cloning warm start (bc.py) on a new model."""
+    import numpy as np
+    from bc import clone_reference
+
+    from v2p_envs.envs.wrappers import residual_scale_vector
+
+    bc = config["bc"]
+    nu = venv.action_space.shape[0]
+    std = residual_scale_vector(bc["std"], nu)
+    print(f"warm start: cloning {bc['steps']} steps of the reference replay (noise "
+          f"{bc['noise']}) for {bc['epochs']} epochs ...", flush=True)
+    result = clone_reference(model, env, venv.vector.core, bc["steps"], bc["epochs"],
+                             np.full(nu, bc["noise"]), std, config["seed"])
+    print(f"warm start: {result['samples']} samples, loss {result['loss_first']:.2e} -> "
+          f"{result['loss_last']:.2e}, action RMSE wrist {result['action_rmse_wrist_pos']:.4f}"
+          f" / {result['action_rmse_wrist_rot']:.4f}, fingers "
+          f"{result['action_rmse_fingers']:.4f} ({result['collect_s']} + {result['fit_s']} s)",
+          flush=True)
+    return result
 
 
 def _versions() -> dict[str, str]:
@@ -259,6 +292,8 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
     else:
         model = build_model(config, env)
         state = {}
+        if config.get("bc"):
+            config["bc_result"] = _warm_start(model, env, venv, config)
     model.set_logger(configure(str(run_dir / "logs" / f"session_{len(config['sessions'])}"),
                                _logger_formats()))
     write_json(run_dir / "config.json", config)
@@ -273,8 +308,10 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
         from evaluate import eval_env_kwargs
 
         eval_kwargs = eval_env_kwargs(config["env_kwargs"])
+        # the imitator: every reference once (task demos and natural motions)
+        episodes = venv.vector.core.bank.n_refs if config["stage"] == "imitator" else 1
         evaluator = FrameZeroEval(config["env_id"], run_dir, progress, eval_kwargs,
-                                  every=config["eval_every"], config=config,
+                                  every=config["eval_every"], episodes=episodes, config=config,
                                   verbose=int(args.print_every > 0))
     if state:
         lr_cb.load_state_dict(state.get("lr", {}))

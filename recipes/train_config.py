@@ -17,7 +17,10 @@ RUN_KEYS = ("env_id", "stage", "env_kwargs", "curriculum", "n_envs", "seed", "to
 # flags that a run's config.json fixes: not accepted with --resume
 FIXED_ON_RESUME = ("base", "reference", "residual_scale", "log_std_init", "warmup_steps",
                    "curriculum_steps", "n_steps", "n_envs", "seed", "no_randomization",
-                   "lr_schedule", "learning_rate", "kl_threshold", "env_option")
+                   "lr_schedule", "learning_rate", "kl_threshold", "env_option", "bc_steps",
+                   "bc_epochs", "bc_noise", "bc_std")
+BC_DEFAULTS = {"epochs": 60, "noise": 0.02,
+               "std": {"wrist_pos": 0.005, "wrist_rot": 0.005, "fingers": 0.03}}
 
 def _check_reference(value: str) -> None:
     if value.endswith(".npz"):
@@ -73,6 +76,8 @@ def resolve_config(args) -> dict[str, Any]:
                      "smaller last minibatch")
     env_kwargs: dict[str, Any] = {"task": spec["task"], "hand": spec["hand"],
                                   "stage": spec["stage"], "action_mode": spec["action_mode"]}
+    if "natural_motions" in spec:  # the imitator ids' data (the evaluation env gets it too)
+        env_kwargs["natural_motions"] = spec["natural_motions"]
     if residual:
         env_kwargs["base"] = args.base or "reference"
         if env_kwargs["base"] != "reference":
@@ -82,6 +87,17 @@ def resolve_config(args) -> dict[str, Any]:
     elif args.base:
         raise UsageError("--base", "no --base for an imitator id (only V2P/<Task>-<Hand>-v0)",
                          args.base)
+    bc_flags = {"steps": args.bc_steps, "epochs": args.bc_epochs, "noise": args.bc_noise,
+                "std": args.bc_std}
+    given = [k for k, v in bc_flags.items() if v is not None]
+    if residual and given:
+        raise UsageError(f"--bc-{given[0]}", "no behaviour-cloning warm start for a residual id "
+                         "(only V2P/Imitate-<Hand>-v0)", bc_flags[given[0]])
+    bc = None
+    if args.bc_steps:
+        bc = {**BC_DEFAULTS, **{k: v for k, v in bc_flags.items() if v is not None}}
+        if not isinstance(bc["std"], dict):
+            bc["std"] = dict.fromkeys(("wrist_pos", "wrist_rot", "fingers"), float(bc["std"]))
     if args.reference:
         _check_reference(args.reference)
         env_kwargs["reference"] = args.reference
@@ -129,6 +145,7 @@ def resolve_config(args) -> dict[str, Any]:
         "keep_checkpoints": int(args.keep_checkpoints or recipe.get("keep_checkpoints", 3)),
         "eval_every": int(args.eval_every if args.eval_every is not None
                           else recipe.get("eval_every", 10)),
+        "bc": bc,
         "hyperparameters": os.path.relpath(hp["source"], Path(__file__).resolve().parents[1]),
         "notes": notes,
     }

@@ -1,12 +1,11 @@
-"""Synthetic hand motion and detector tracks (v2p_envs.synth.hand_motion)."""
+"""Synthetic hand motion and detector tracks (v2p_envs.hand_motion)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from v2p_envs.human import HumanHand
-from v2p_envs.synth.hand_motion import (
+from v2p_envs.hand_motion import (
     DOF_NAMES,
     DOF_RANGES,
     SYNERGIES,
@@ -16,6 +15,7 @@ from v2p_envs.synth.hand_motion import (
     pose_from_params,
     random_hand_motion,
 )
+from v2p_envs.human import HumanHand
 
 N, FPS = 300, 30.0
 

@@ -94,7 +94,7 @@ def test_keypoints_only_input_matches_the_full_demo():
 
     cfg = RetargetConfig()
     rt = Retargeter("xhand", RetargetConfig(detector_smooth_weight=cfg.smooth_weight))
-    from v2p_envs.synth.hand_motion import random_hand_motion
+    from v2p_envs.hand_motion import random_hand_motion
 
     demo = random_hand_motion(30, rng=np.random.default_rng(3))  # natural, smooth human motion
     full = rt(demo)

@@ -7,6 +7,7 @@ import importlib.util
 import numpy as np
 import pytest
 
+from v2p_envs.hand_motion import random_hand_motion
 from v2p_envs.objects import get_object
 from v2p_envs.rotations import geodesic_angle, matrix_to_quat, quat_to_matrix
 from v2p_envs.synth.camera import (
@@ -20,7 +21,6 @@ from v2p_envs.synth.camera import (
     pixel_rays,
     project,
 )
-from v2p_envs.synth.hand_motion import random_hand_motion
 from v2p_envs.synth.video import (
     LABEL_BACKGROUND,
     LABEL_HAND,

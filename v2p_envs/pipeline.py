@@ -6,6 +6,8 @@
 * the paper's ablations on the estimate: ``no_c1`` (raw -> contact detection -> retarget +
   squeeze -> C2), ``no_c2`` (raw -> C1 -> retarget), ``raw`` (raw -> retarget). The object tracks
   are consolidated in all of them (that stands for perception's tracker fusion).
+* ``natural``: hand-only references from natural hand motions, the imitator's augmentation
+  (:func:`natural_references`).
 
 ``qpos`` is the kinematic retarget (fingertips on the object's surface); with the squeeze phase,
 ``target_qpos`` is the retarget of the same demo with the contact fingertips pressed
@@ -16,7 +18,10 @@ Contact comes from the demo's flags: GT's, or C1's contact rule on the estimate
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
+
+import numpy as np
 
 from .demo import HumanDemo, RobotDemo
 from .paths import data_dir
@@ -74,6 +79,74 @@ def estimate_reference(raw: HumanDemo, hand: str, variant: str,
 
         robot = refine_physical(robot)
     return robot.with_history("reference", variant=variant)
+
+
+NATURAL_FRAMES = 240  # 8 s at 30 fps per natural motion, about a task demo's length
+
+
+NATURAL_YAWS_RAD = (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi)
+NATURAL_TIP_CLEARANCE_M = 0.02  # lowest fingertip this far above the table
+
+
+def _placed(human: HumanDemo, yaw: float) -> HumanDemo:
+    """``human`` turned by ``yaw`` about the vertical through its first wrist position and
+    raised so that its lowest fingertip keeps :data:`NATURAL_TIP_CLEARANCE_M` off the table."""
+    from .human import TIP_INDICES
+    from .rotations import matrix_to_quat, quat_to_matrix
+
+    c, s = np.cos(yaw), np.sin(yaw)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    centre = np.asarray(human.wrist_pos)[0]
+    kp = (np.asarray(human.keypoints) - centre) @ turn.T + centre
+    pos = (np.asarray(human.wrist_pos) - centre) @ turn.T + centre
+    lift = max(0.0, NATURAL_TIP_CLEARANCE_M - float(kp[:, list(TIP_INDICES), 2].min()))
+    kp[..., 2] += lift
+    pos[:, 2] += lift
+    rot = turn @ np.asarray(quat_to_matrix(np.asarray(human.wrist_quat)))
+    return human.replace(keypoints=kp, wrist_pos=pos, wrist_quat=matrix_to_quat(rot))
+
+
+def _gimbal_margin(robot: RobotDemo) -> float:
+    """Smallest |cos| of the middle wrist hinge (intrinsic X-Y-Z Euler, singular at +-pi/2):
+    the floating wrist's hinges cannot follow a rotation through that singularity."""
+    return float(np.abs(np.cos(np.asarray(robot.qpos)[:, 4])).min())
+
+
+@functools.lru_cache(maxsize=8)
+def _natural_references(hand: str, count: int, seed: int, n_frames: int
+                        ) -> tuple[RobotDemo, ...]:
+    from .hand_motion import random_hand_motion
+    from .retarget import Retargeter
+
+    rng = np.random.default_rng(seed)
+    retarget = Retargeter(hand)
+    humans = [random_hand_motion(n_frames, 30.0, rng=rng, kind="grasp" if k % 2 else "free")
+              for k in range(count)]
+    if not humans:
+        return ()
+    # one heading per hand: the one whose first motion stays furthest from the wrist hinges'
+    # singularity (the motions' palm-down pose sits on it for some hands' wrist frames)
+    yaw = max(NATURAL_YAWS_RAD, key=lambda y: _gimbal_margin(retarget(_placed(humans[0], y))))
+    out = []
+    for k, human in enumerate(humans):
+        kind = "grasp" if k % 2 else "free"
+        robot = retarget(_placed(human, yaw)).with_history(
+            "reference", variant=f"natural_{kind}", seed=seed, index=k, yaw_rad=yaw)
+        out.append(robot)
+    return tuple(out)
+
+
+def natural_references(hand: str, count: int, seed: int = 0,
+                       n_frames: int = NATURAL_FRAMES) -> list[RobotDemo]:
+    """``count`` hand-only references of ``hand`` from natural human hand motions
+    (:func:`v2p_envs.hand_motion.random_hand_motion`, alternately ``free`` and ``grasp``, one
+    generator seeded with ``seed``), retargeted without a squeeze (no object). The imitator's
+    augmentation data (the paper's "synthesized dataset" beside the task demos): a pure function
+    of its arguments, cached per process (~0.4 s per motion)."""
+    if count < 0 or n_frames < 2:
+        raise ValueError(f"natural references: need count >= 0 and n_frames >= 2, got {count}, "
+                         f"{n_frames}")
+    return list(_natural_references(hand_key(hand), int(count), int(seed), int(n_frames)))
 
 
 def default_plan(tasks: list[str], hands: list[str]) -> list[tuple[str, str, str]]:

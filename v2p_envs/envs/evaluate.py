@@ -5,6 +5,9 @@ thresholds. E_R / E_T: mean object rotation (up to symmetry) and translation err
 the episode ran, as in the paper's tables. ``policy=None`` is the zero-residual replay of the
 reference (residual ids) or the reference actions (imitator ids).
 
+An env with several references (the imitator ids) starts episode ``k`` on reference
+``k mod n_refs``: ``episodes = n_refs`` evaluates each once.
+
 Two protocols (:data:`PROTOCOLS`), both from frame 0 with the deterministic policy:
 
 * ``nominal``: the paper's; no randomisation, so every episode is the same episode (the 100 of
@@ -36,6 +39,9 @@ class EvalRow:
     fail_reasons: dict[str, int]
     protocol: str = "nominal"
     seeds: tuple[int, int] = (0, 0)  # first and last reset seed
+    # mean hand tracking error over every step run: wrist_pos_m, wrist_rot_rad, tips_m (mean
+    # over the fingertips), joints_rad (mean |q - q_ref| over the joints)
+    tracking: dict[str, float] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -68,9 +74,16 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
     frames_out: list[np.ndarray] = []
     successes, frames, e_r, e_t, lengths = 0, [], [], [], []
     reasons: dict[str, int] = {}
+    core = base.core
+    track = np.zeros(4)  # summed wrist_pos, wrist_rot, tips, joints errors
+    n_refs = int(core.bank.n_refs)
+    tip_cols = [k for k, c in enumerate(core.error_columns) if c.startswith("tip_")]
+    col = core.error_index
     for ep in range(episodes):
         options = {"eval": True, "perturb": True} if robust else {"eval": True,
                                                                     "randomize": randomize}
+        if n_refs > 1:
+            options["reference"] = ep % n_refs
         obs, info = env.reset(seed=seed + ep, options=options)
         lengths.append(int(base.core.bank.length[base.core.ref[0]]) - 1)
         rot, pos, n = [], [], 0
@@ -81,6 +94,11 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
                 action = policy(obs)
             obs, _, term, trunc, info = env.step(action)
             n += 1
+            state = core.state()
+            err = core.errors(state)[0]
+            q_err = np.abs(state["joint_pos"][0] - core.bank.joint_pos[core._g()[0]])
+            track += (err[col["wrist_pos"]], err[col["wrist_rot"]], err[tip_cols].mean(),
+                      q_err.mean())
             if "error/object_rot" in info:
                 rot.append(info["error/object_rot"])
                 pos.append(info["error/object_pos"])
@@ -101,7 +119,9 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
     return EvalRow(env_id, episodes, successes, successes / episodes,
                    float(np.mean(e_r)) if e_r else None, float(np.mean(e_t)) if e_t else None,
                    float(np.mean(frames)), float(np.mean(lengths)), reasons, protocol,
-                   (seed, seed + episodes - 1))
+                   (seed, seed + episodes - 1),
+                   dict(zip(("wrist_pos_m", "wrist_rot_rad", "tips_m", "joints_rad"),
+                            (track / max(sum(frames), 1)).tolist(), strict=True)))
 
 
 def _is_residual(env: Any) -> bool:

@@ -2,7 +2,8 @@
 
 ``V2P/<Task>-<Hand>-v0``: residual stage of one task (hand + object tracking), residual actions
 on the reference replay by default. ``V2P/Imitate-<Hand>-v0``: base-imitator stage, hand-only,
-all references of the hand, absolute actions. ``gymnasium.make`` kwargs pass through:
+all task references of the hand plus ``natural_motions`` (default 16) natural hand motions,
+absolute actions. ``gymnasium.make`` kwargs pass through:
 ``reference`` (variant name, .npz path or RobotDemo), ``action_mode`` ("absolute" /
 "residual"), ``base`` and ``residual_scale`` (residual mode), ``eval_mode``, ``render_mode``
 and any :class:`~v2p_envs.envs.CoreConfig` field (``randomization=None``, ``lookahead``, ...).
@@ -23,6 +24,10 @@ TASK_ENV_NAMES = {"stack_blocks": "StackBlocks", "pour_cup": "PourCup",
                   "hammer": "Hammer", "use_toothbrush": "UseToothbrush",
                   "hold_microphone": "HoldMicrophone"}
 ACTION_MODES = ("absolute", "residual")
+# The imitator ids track the eight task references plus this many natural hand motions
+# (v2p_envs.pipeline.natural_references): the paper's task data "augmented with a synthesized
+# dataset"; ``natural_motions=0`` at make time gives the task references alone.
+NATURAL_MOTIONS = 16
 
 
 def env_table() -> dict[str, dict[str, Any]]:
@@ -33,7 +38,8 @@ def env_table() -> dict[str, dict[str, Any]]:
             table[f"V2P/{task_name}-{hand_name}-v0"] = {
                 "task": task, "hand": hand, "stage": "residual", "action_mode": "residual"}
         table[f"V2P/Imitate-{hand_name}-v0"] = {"task": None, "hand": hand, "stage": "imitator",
-                                               "action_mode": "absolute"}
+                                               "action_mode": "absolute",
+                                               "natural_motions": NATURAL_MOTIONS}
     return table
 
 

@@ -48,7 +48,8 @@ STAGES = ("imitator", "residual")
 
 
 def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
-              config: CoreConfig | None, overrides: dict[str, Any]) -> TrackingCore:
+              config: CoreConfig | None, overrides: dict[str, Any],
+              natural_motions: int = 0) -> TrackingCore:
     from dataclasses import fields, replace
 
     if stage not in STAGES:
@@ -65,6 +66,12 @@ def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
 
     hand_model = load_hand(hand_key(hand))
     refs = resolve_references(task if residual else None, hand_model.name, reference)
+    if natural_motions:
+        if residual:
+            raise ValueError("natural_motions: hand-only references are for the imitator stage")
+        from ..pipeline import natural_references
+
+        refs += natural_references(hand_model.name, natural_motions)
     return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n, config=cfg)
 
 
@@ -115,10 +122,11 @@ class TrackingEnv(gym.Env):
                  reference: Any = DEFAULT_VARIANT, eval_mode: bool = False,
                  render_mode: str | None = None,
                  render_size: tuple[int, int] = (320, 240), camera: str = "front",
-                 config: CoreConfig | None = None, **options: Any) -> None:
+                 config: CoreConfig | None = None, natural_motions: int = 0,
+                 **options: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r} unsupported; use 'rgb_array' or None")
-        self.core = make_core(task, hand, stage, reference, 1, config, options)
+        self.core = make_core(task, hand, stage, reference, 1, config, options, natural_motions)
         self.stage, self.eval_mode = stage, bool(eval_mode)
         self.render_mode, self.render_size, self.camera = render_mode, render_size, camera
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}

@@ -36,11 +36,12 @@ class TrackingVectorEnv(VectorEnv):
                  eval_mode: bool = False,
                  action_mode: str = "absolute", base: Any = "reference",
                  residual_scale: float | Mapping[str, float] = 0.1,
-                 config: CoreConfig | None = None,
+                 config: CoreConfig | None = None, natural_motions: int = 0,
                  **options: Any) -> None:
         if action_mode not in ("absolute", "residual"):
             raise ValueError(f"unknown action_mode {action_mode!r}")
-        self.core = make_core(task, hand, stage, reference, num_envs, config, options)
+        self.core = make_core(task, hand, stage, reference, num_envs, config, options,
+                              natural_motions)
         self.num_envs = int(num_envs)
         self.eval_mode = bool(eval_mode)
         self.residual = action_mode == "residual"

@@ -109,8 +109,11 @@ class TrackingScene:
         return [o.name for o in self.task.objects].index(self.task.manipulated.name)
 
     def reference_ctrl(self, demo: RobotDemo) -> np.ndarray:
-        """(T, nu) PD targets of the zero-residual replay of ``demo``."""
-        return reference_controls(self.model, list(self.ids.act), self.hand, demo.control_qpos,
+        """(T, nu) PD targets of the zero-residual replay of ``demo``: its squeezed targets with
+        an object to squeeze, its kinematic ``qpos`` in the hand-only scene (the imitator's:
+        there the squeeze would only curl the fingers past the reference)."""
+        qpos = demo.control_qpos if self.task is not None else demo.qpos
+        return reference_controls(self.model, list(self.ids.act), self.hand, qpos,
                                   demo.fps, self.cfg.velocity_feedforward)
 
     # ------------------------------------------------------------------ construction

@@ -1,9 +1,10 @@
 """Synthetic data with ground truth: a user of the stages, which never import it.
 
-:mod:`.hand_motion`: natural hand-only motions (MANO θ from grasp synergies) and detector-like
-keypoint tracks (jitter, glitches). :mod:`.grasp`: grasp synthesis (a MANO-convention hand pose
-that holds a task object). :mod:`.task_motion` and :mod:`.gt_demo`: scripted task motions and
-ground-truth task demonstrations. :mod:`.noise`: the monocular-error model (ground truth ->
-estimate). :mod:`.camera` and :mod:`.video`: camera rigs and synthetic monocular videos.
-:mod:`.build`: the shipped task data (GT demo, estimate, checks, manifest).
+:mod:`v2p_envs.hand_motion` (model layer: the imitator's training data uses it too) has the
+natural hand-only motions and detector-like keypoint tracks. :mod:`.grasp`: grasp synthesis
+(a MANO-convention hand pose that holds a task object). :mod:`.task_motion` and
+:mod:`.gt_demo`: scripted task motions and ground-truth task demonstrations.
+:mod:`.noise`: the monocular-error model (ground truth -> estimate). :mod:`.camera` and
+:mod:`.video`: camera rigs and synthetic monocular videos. :mod:`.build`: the shipped task
+data (GT demo, estimate, checks, manifest).
 """
