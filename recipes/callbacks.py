@@ -181,6 +181,33 @@ class StopOnRequest(_Base):
         return True
 
 
+class FreezeActor(_Base):
+    """The policy (actor and its std) frozen for the first ``iterations`` PPO iterations: a
+    warm-started policy's updates wait until the value function has learnt its returns (with
+    a random critic the first updates follow noise and undo the warm start). Counted on
+    ``progress.iteration``, so a resumed run keeps the same schedule."""
+
+    def __init__(self, progress: Progress, iterations: int, verbose: int = 0) -> None:
+        super().__init__(progress, verbose)
+        self.iterations = int(iterations)
+
+    def _actor_params(self):
+        policy = self.model.policy
+        return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters(),
+                policy.log_std]
+
+    def _set(self, trainable: bool) -> None:
+        for param in self._actor_params():
+            param.requires_grad_(trainable)
+
+    def _on_training_start(self) -> None:
+        self._set(self.progress.iteration >= self.iterations)
+
+    def _on_rollout_end(self) -> None:  # before the update of this iteration
+        if self.progress.iteration >= self.iterations:
+            self._set(True)
+
+
 class EarlyStopHorizon(_Base):
     """Stop training when neither the success rate nor the mean return of the last 100 episodes
     improved for ``horizon`` PPO iterations (``horizon <= 0``: never)."""

@@ -44,6 +44,7 @@ from cli_common import (  # noqa: E402
 # env kwargs of a run that only shape its training episodes; every other one (action mode,
 # base, residual scale, reference, physics options) makes the evaluation env match training
 TRAINING_ONLY = ("randomization", "frame0_fraction", "min_start_margin", "n_threads",
+                 "assist_steps", "assist_hz",
                  "curriculum", "task", "hand", "stage")
 
 
@@ -147,6 +148,21 @@ def table_markdown(rows: list[tuple[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
+def tracking_markdown(rows: list[tuple[str, Any]]) -> str:
+    """The hand tracking errors of each row (mean over every step run)."""
+    head = ("| policy | protocol | wrist (cm) | wrist rot (rad) | fingertips (cm) | joints (rad) |"
+            "\n|---|---|---|---|---|---|\n")
+    lines = []
+    for name, r in rows:
+        t = r.tracking or {}
+        if not t:
+            continue
+        lines.append(f"| {name} | {r.protocol} | {100 * t['wrist_pos_m']:.2f} | "
+                     f"{t['wrist_rot_rad']:.4f} | {100 * t['tips_m']:.2f} | "
+                     f"{t['joints_rad']:.4f} |")
+    return head + "\n".join(lines) + "\n" if lines else ""
+
+
 def _main(argv: list[str] | None) -> int:
     args = parse_args(argv)
     model = _model_path(args.model)
@@ -171,6 +187,11 @@ def _main(argv: list[str] | None) -> int:
         print(f"note: the model was trained on {cfg_env}; evaluating on {args.env}")
     protocols = ["nominal", "robust"] if args.protocol == "both" else [args.protocol]
     episodes = {"nominal": 1, "robust": args.episodes}
+    if "Imitate" in env_id:  # hand only: every reference once, nothing to perturb
+        if args.protocol == "robust":
+            raise UsageError("--protocol", "nominal for an imitator id (the robust protocol "
+                             "perturbs the object)", args.protocol)
+        protocols, episodes["nominal"] = ["nominal"], None
     replay_kwargs = {k: v for k, v in kwargs.items() if k != "base"}
     replay_name = ("zero-residual replay" if kwargs.get("action_mode", "residual") == "residual"
                    and "Imitate" not in env_id else "reference actions")
@@ -185,7 +206,7 @@ def _main(argv: list[str] | None) -> int:
             rows.append((replay_name, evaluate_env(env_id, policy=None, **common,
                                                    **replay_kwargs)))
     t_policy = time.time() - t0
-    table = table_markdown(rows)
+    table = table_markdown(rows) + "\n" + tracking_markdown(rows)
     print(table)
     protocol = ("deterministic policy from frame 0; nominal: no randomisation (one episode is "
                 f"all of them); robust: {args.episodes} episodes, seeds {args.seed}.."

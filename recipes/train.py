@@ -116,6 +116,13 @@ def parse_args(argv: list[str] | None = None):
     p.add_argument("--bc-std", type=residual_scale, default=None,
                    help="imitator warm start: the policy's exploration std after it, per group "
                    "wrist_pos=S,wrist_rot=S,fingers=S (default 0.005,0.005,0.03)")
+    p.add_argument("--init-from", default=None,
+                   help="a new run starts from this model .zip's weights (and the "
+                   "vecnormalize.pkl beside it) instead of a fresh policy, e.g. a warm-started "
+                   "imitator's best/model.zip")
+    p.add_argument("--freeze-actor", type=int_at_least(0), default=None,
+                   help="PPO iterations with the policy frozen while the critic learns (default: "
+                   "10 after a --bc-steps warm start, else 0)")
     p.add_argument("--threads", type=int_at_least(1), default=None,
                    help="physics threads of the batched env (mjbatch; default 2)")
     p.add_argument("--torch-threads", type=int_at_least(1), default=1,
@@ -155,6 +162,16 @@ def build_model(config: dict[str, Any], env):
         nn.init.zeros_(model.policy.action_net.weight)
         nn.init.zeros_(model.policy.action_net.bias)
     return model
+
+
+def _init_stats(path: str, venv):
+    """The VecNormalize of ``--init-from``'s model (its observation statistics), on ``venv``."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    stats = Path(path).resolve().parent / "vecnormalize.pkl"
+    env = VecNormalize.load(str(stats), venv)
+    env.training = True
+    return env
 
 
 def _warm_start(model, env, venv, config: dict[str, Any]) -> dict[str, Any]:
@@ -246,6 +263,7 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
         CurveCallback,
         EarlyStopHorizon,
         FrameZeroEval,
+        FreezeActor,
         StopOnRequest,
         progress_state,
         restore_rng,
@@ -290,8 +308,13 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
         print(f"resuming {config['env_id']} at {model.num_timesteps} env steps, iteration "
               f"{progress.iteration} (lr {model.learning_rate:.2e})")
     else:
+        if config.get("init_from"):
+            env = _init_stats(config["init_from"], venv)
         model = build_model(config, env)
         state = {}
+        if config.get("init_from"):
+            model.set_parameters(config["init_from"], exact_match=True, device="cpu")
+            print(f"starting from the weights of {config['init_from']}")
         if config.get("bc"):
             config["bc_result"] = _warm_start(model, env, venv, config)
     model.set_logger(configure(str(run_dir / "logs" / f"session_{len(config['sessions'])}"),
@@ -332,8 +355,9 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
                                every=config["checkpoint_every"],
                                keep=config.get("keep_checkpoints", 3))
     # order: the curve advances the counters; the evaluation runs before the checkpoint
-    callbacks = [curve, lr_cb, *([evaluator] if evaluator else []), saver, early,
-                 StopOnRequest(progress)]
+    freeze = config.get("freeze_actor", 0)
+    callbacks = [curve, lr_cb, *([FreezeActor(progress, freeze)] if freeze else []),
+                 *([evaluator] if evaluator else []), saver, early, StopOnRequest(progress)]
     saver.init_callback(model)  # for the final save, should learn() not start
     remaining = config["total_timesteps"] - model.num_timesteps
     print(f"training {config['env_id']} ({config['stage']} stage) for {remaining} env steps on "

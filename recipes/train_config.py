@@ -18,7 +18,7 @@ RUN_KEYS = ("env_id", "stage", "env_kwargs", "curriculum", "n_envs", "seed", "to
 FIXED_ON_RESUME = ("base", "reference", "residual_scale", "log_std_init", "warmup_steps",
                    "curriculum_steps", "n_steps", "n_envs", "seed", "no_randomization",
                    "lr_schedule", "learning_rate", "kl_threshold", "env_option", "bc_steps",
-                   "bc_epochs", "bc_noise", "bc_std")
+                   "bc_epochs", "bc_noise", "bc_std", "freeze_actor", "init_from")
 BC_DEFAULTS = {"epochs": 60, "noise": 0.02,
                "std": {"wrist_pos": 0.005, "wrist_rot": 0.005, "fingers": 0.03}}
 
@@ -93,6 +93,15 @@ def resolve_config(args) -> dict[str, Any]:
     if residual and given:
         raise UsageError(f"--bc-{given[0]}", "no behaviour-cloning warm start for a residual id "
                          "(only V2P/Imitate-<Hand>-v0)", bc_flags[given[0]])
+    init_from = None
+    if args.init_from:
+        init_from = os.path.abspath(check_model_zip(Path(args.init_from), "--init-from"))
+        if not (Path(init_from).resolve().parent / "vecnormalize.pkl").is_file():
+            raise UsageError("--init-from", "a model .zip with its vecnormalize.pkl beside it",
+                             args.init_from, "no vecnormalize.pkl")
+        if args.bc_steps:
+            raise UsageError("--bc-steps", "not with --init-from (the model is the start)",
+                             args.bc_steps)
     bc = None
     if args.bc_steps:
         bc = {**BC_DEFAULTS, **{k: v for k, v in bc_flags.items() if v is not None}}
@@ -146,6 +155,9 @@ def resolve_config(args) -> dict[str, Any]:
         "eval_every": int(args.eval_every if args.eval_every is not None
                           else recipe.get("eval_every", 10)),
         "bc": bc,
+        "init_from": init_from,
+        "freeze_actor": int(args.freeze_actor if args.freeze_actor is not None
+                            else (10 if bc or init_from else 0)),
         "hyperparameters": os.path.relpath(hp["source"], Path(__file__).resolve().parents[1]),
         "notes": notes,
     }

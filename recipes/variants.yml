@@ -26,3 +26,16 @@ grouped_frame0:
   - "3e-4"
   - --env-option
   - frame0_fraction=0.5
+
+# grouped, and the object assist for the first half of the run: a spring-damper pulls the
+# object to its reference pose with a weight falling 1 -> 0 over 500k env steps (training
+# episodes only; evaluation is never assisted)
+grouped_assist:
+  - --residual-scale
+  - wrist_pos=0.03,wrist_rot=0.1,fingers=0.4
+  - --lr-schedule
+  - constant
+  - --learning-rate
+  - "3e-4"
+  - --env-option
+  - assist_steps=500000

@@ -408,3 +408,41 @@ def test_fixed_objects_are_placed_where_the_reference_has_them():
     default = gym.make("V2P/PourMug-XHand-v0").unwrapped.core.model
     np.testing.assert_allclose(default.body_pos[default.body("glass").id],
                                full.object_pose[0, k, :3], atol=1e-9)
+
+
+# ---------------------------------------------------------------- object assist (training only)
+def _replay_frames(env) -> tuple[int, bool]:
+    n = 0
+    while True:
+        _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        n += 1
+        if term or trunc:
+            return n, bool(info.get("success", False))
+
+
+def test_object_assist_carries_the_object_and_fades_out():
+    import gymnasium as gym
+
+    plain = gym.make("V2P/PourCup-XHand-v0", randomization=None)
+    helped = gym.make("V2P/PourCup-XHand-v0", randomization=None, assist_steps=10**9)
+    for env in (plain, helped):
+        env.unwrapped.set_curriculum_factor(1.0)  # the evaluation thresholds
+        env.reset(seed=0, options={"start_frame": 0})
+    core = helped.unwrapped.core
+    assert core.assist_weight()[0] == pytest.approx(1.0)
+    n_plain, _ = _replay_frames(plain)
+    n_helped, ok = _replay_frames(helped)
+    assert n_helped > n_plain + 50  # the replay drops the cup at lift-off; the assist holds it
+    # never in evaluation mode, and nothing applied once the weight has reached 0
+    helped.reset(seed=0, options={"eval": True})
+    assert core.assist_weight()[0] == 0.0
+    helped.step(np.zeros(helped.action_space.shape, np.float32))
+    assert not core._xfrc.any()
+    fading = gym.make("V2P/PourCup-XHand-v0", randomization=None, assist_steps=10)
+    fading.reset(seed=0, options={"start_frame": 0})
+    weights = []
+    for _ in range(12):
+        weights.append(float(fading.unwrapped.core.assist_weight()[0]))
+        fading.step(np.zeros(fading.action_space.shape, np.float32))
+    assert weights[0] == 1.0 and weights[5] == pytest.approx(0.5) and weights[10:] == [0.0, 0.0]
+    assert not fading.unwrapped.core._xfrc.any()

@@ -115,3 +115,32 @@ def test_train_rejects_a_warm_start_for_residual_ids():
     assert config["bc"]["steps"] == 100 and config["bc"]["epochs"] == 60
     assert config["env_kwargs"]["natural_motions"] == NATURAL_MOTIONS
     assert train.resolve_config(train.parse_args(["--env", "V2P/Imitate-XHand-v0"]))["bc"] is None
+
+
+def test_freeze_actor_trains_only_the_critic_until_its_iteration():
+    import torch as th
+    from stable_baselines3 import PPO
+
+    callbacks = load_recipe("callbacks")
+    from v2p_envs.envs.sb3 import SB3VecEnv
+
+    venv = SB3VecEnv(2, task=None, hand="xhand", stage="imitator", action_mode="absolute",
+                     natural_motions=0)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=2, seed=0, device="cpu")
+    progress = callbacks.Progress()
+    actor = [p.detach().clone() for p in model.policy.action_net.parameters()]
+    critic = [p.detach().clone() for p in model.policy.value_net.parameters()]
+    curve_free = [callbacks.FreezeActor(progress, iterations=3)]
+
+    class Count(callbacks._Base):
+        def _on_rollout_end(self):
+            self.progress.iteration += 1
+
+    model.learn(64, callback=[Count(progress), *curve_free])  # 2 iterations, both frozen
+    def same(before, module) -> bool:
+        return all(th.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
+
+    assert same(actor, model.policy.action_net)
+    assert not same(critic, model.policy.value_net)
+    model.learn(64, callback=[Count(progress), *curve_free], reset_num_timesteps=False)
+    assert not same(actor, model.policy.action_net)

@@ -10,6 +10,15 @@ the reached state. The task logic (action mapping, observations, rewards, termin
 numpy over the batch's live (n, ...) views, so one copy and sixteen cost nearly the same
 Python time. Domain randomisation writes per-copy model parameters (``Batch.expand``).
 
+Object assist (``CoreConfig.assist_steps``, training only, never in evaluation mode): a
+force and torque on the manipulated object, ``w m (k (p_ref - p) + c (v_ref - v) - g)`` and its
+rotational twin per principal axis of inertia, pull it towards the next reference frame's pose
+(k = (2 pi f)^2, c = 2 (2 pi f): critically damped at ``assist_hz``), re-evaluated every
+:data:`ASSIST_SUBSTEPS` physics steps. The weight ``w`` falls linearly from 1 to 0 over
+``assist_steps`` env steps, a curriculum in the spirit of DexMachina's virtual object
+controllers: early on the object follows its reference even under a poor grasp, so the
+imitation and object rewards are reachable; by the end the hand alone must carry it.
+
 Safety: a copy whose state is non-finite or moves faster than ``CoreConfig.max_speed`` (m/s or
 rad/s of any degree of freedom) terminates on that step with reason ``physics``, and every
 observation is clipped to +-``CoreConfig.obs_limit`` (non-finite entries become 0), so no value
@@ -25,7 +34,7 @@ import mujoco
 import numpy as np
 
 from ..demo import RobotDemo
-from ..rotations import matrix_angle, object_rotation_error
+from ..rotations import matrix_angle, matrix_to_axis_angle, object_rotation_error
 from ..sim.scene import PHYSICS_DT_S, SceneConfig
 from ..sim.tracking_scene import TrackingScene, TrackingSceneConfig
 from . import rewards as R
@@ -56,6 +65,7 @@ _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # mjbatch's per-copy state (warm-s
 # Simulation time of reference frame 0. MuJoCo resets a diverged data to time 0, so an offset
 # makes every such reset visible as time running backwards (see TrackingCore.physics).
 _TIME_ORIGIN_S = 1000.0
+ASSIST_SUBSTEPS = 4  # physics steps between updates of the object assist's spring (8 ms)
 
 
 @dataclass(frozen=True)
@@ -78,6 +88,11 @@ class CoreConfig:
     randomization: Randomization | None = field(default_factory=Randomization)
     min_start_margin: int = 16  # RSI starts at least this many frames before the end
     frame0_fraction: float = 0.0  # training resets at frame 0 instead of RSI, this often
+    # Object assist (training only): a spring-damper pulls the manipulated object to its
+    # reference pose with a weight falling linearly from 1 to 0 over this many env steps
+    # (0: off). See TrackingCore.assist_weight.
+    assist_steps: int = 0
+    assist_hz: float = 8.0  # the spring's natural frequency at weight 1 (critically damped)
     max_speed: float = 1e3  # m/s or rad/s of any dof beyond which a copy counts as diverged
     obs_limit: float = 1e4  # every observation entry is clipped to +-this
     n_threads: int = 2
@@ -141,6 +156,7 @@ class TrackingCore:
         self.total_steps = 0
         self.factor_override: float | None = None
         self.last_action = np.zeros((self.n, self.model.nu))
+        self._setup_assist()
         self.observation = Observation(self.bank, hand, task, self.object_def,
                                        self.cfg.lookahead, self.n, self.cfg.obs_limit)
         self.shape, self.obs_blocks = self.observation.shape, self.observation.blocks
@@ -171,6 +187,50 @@ class TrackingCore:
         self._check_cols, self._check_thr, self._check_why = thresholds(
             kernel_terms, self.cfg.termination)
         self._fused_error_maps()
+
+    def _setup_assist(self) -> None:
+        """The object assist's views and constants (see the module docstring)."""
+        self._assist = self.task is not None and self.cfg.assist_steps > 0
+        if not self._assist:
+            return
+        body = self.ids.obj_body
+        self._xfrc = self.batch.bind("xfrc_applied")[:, body]  # (n, 6) world force, torque
+        self._ximat = self.batch.bind("ximat")[:, body]  # principal inertia axes (world)
+        omega = 2.0 * np.pi * self.cfg.assist_hz
+        self._assist_k, self._assist_c = omega**2, 2.0 * omega
+        self._gravity = np.asarray(self.model.opt.gravity, dtype=float)
+
+    def assist_weight(self) -> np.ndarray:
+        """(n,) weight of the object assist: 1 -> 0 linearly over ``assist_steps`` env steps
+        (over every copy, like the curriculum), 0 for copies in evaluation mode."""
+        if not self._assist:
+            return np.zeros(self.n)
+        w = max(0.0, 1.0 - self.total_steps / self.cfg.assist_steps)
+        return np.where(self.eval_mode, 0.0, w)
+
+    def _apply_assist(self) -> None:
+        w = self.assist_weight()
+        b, ids = self.bank, self.ids
+        g = self.bank.offset[self.ref] + np.minimum(self.frame + 1, self.bank.length[self.ref] - 1)
+        body = ids.obj_body
+        mass = (self.params["body_mass"][:, body] if self.params is not None
+                else np.full(self.n, self.model.body_mass[body]))
+        inertia = (self.params["body_inertia"][:, body] if self.params is not None
+                   else np.tile(self.model.body_inertia[body], (self.n, 1)))
+        pos = self.site_xpos[:, ids.point_sites[-1]]
+        rot = self.xmat[:, body].reshape(self.n, 3, 3)
+        lin = self.qvel[:, ids.obj_dadr:ids.obj_dadr + 3]
+        ang = np.einsum("nij,nj->ni", rot, self.qvel[:, ids.obj_dadr + 3:ids.obj_dadr + 6])
+        k, c = self._assist_k, self._assist_c
+        force = k * (b.points[g, -1] - pos) + c * (b.object_linvel[g] - lin) - self._gravity
+        err = matrix_to_axis_angle(b.object_rot[g] @ np.swapaxes(rot, -1, -2))
+        # per principal axis (a brush's long axis has a tenth of the others' inertia: one
+        # scalar inertia would make that axis' spring unstable at the control rate)
+        axes = self._ximat.reshape(self.n, 3, 3)
+        accel = np.einsum("nji,nj->ni", axes, k * err + c * (b.object_angvel[g] - ang))
+        torque = np.einsum("nij,nj->ni", axes, inertia * accel)
+        self._xfrc[:, :3] = (w * mass)[:, None] * force
+        self._xfrc[:, 3:] = w[:, None] * torque
 
     @property
     def obs_dim(self) -> int:
@@ -289,7 +349,19 @@ class TrackingCore:
         True where the simulation diverged: MuJoCo then resets that copy's data (time 0)."""
         t_before = self.time.copy()
         self.ctrl[:, self.ids.act] = ctrl
-        self.batch.step(nstep=self.substeps)
+        if self._assist and self.assist_weight().any():
+            # the spring is re-evaluated every few substeps: held over a whole control step
+            # (34 ms) a spring stiff enough to matter would be unstable
+            done = 0
+            while done < self.substeps:
+                chunk = min(ASSIST_SUBSTEPS, self.substeps - done)
+                self._apply_assist()
+                self.batch.step(nstep=chunk)
+                done += chunk
+        else:
+            if self._assist:
+                self._xfrc[:] = 0.0
+            self.batch.step(nstep=self.substeps)
         # Normal: time advanced by exactly one control step. After a divergence MuJoCo reset
         # the data (time 0) mid-step, so less time has passed than the step's substeps.
         return self.time < t_before + self.dt - 0.5 * self.dt / self.substeps

@@ -50,12 +50,13 @@ class EvalRow:
 PROTOCOLS = ("nominal", "robust")
 
 
-def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], Any] | None
+def evaluate_env(env_id: str, episodes: int | None = 1, policy: Callable[[np.ndarray], Any] | None
                  = None, seed: int = 0, randomize: bool = False, video: str | None = None,
                  protocol: str = "nominal", **make_kwargs: Any) -> EvalRow:
     """Roll ``episodes`` episodes of ``env_id`` from frame 0 (see the module docstring);
-    ``randomize`` adds the training DR to the nominal protocol."""
-    if not (isinstance(episodes, int | np.integer) and episodes >= 1):
+    ``randomize`` adds the training DR to the nominal protocol; ``episodes=None``: one episode
+    per reference of the env."""
+    if episodes is not None and not (isinstance(episodes, int | np.integer) and episodes >= 1):
         raise ValueError(f"episodes: expected an integer >= 1, got {episodes!r}")
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol: expected one of {PROTOCOLS}, got {protocol!r}")
@@ -77,6 +78,7 @@ def evaluate_env(env_id: str, episodes: int = 1, policy: Callable[[np.ndarray], 
     core = base.core
     track = np.zeros(4)  # summed wrist_pos, wrist_rot, tips, joints errors
     n_refs = int(core.bank.n_refs)
+    episodes = n_refs if episodes is None else episodes
     tip_cols = [k for k, c in enumerate(core.error_columns) if c.startswith("tip_")]
     col = core.error_index
     for ep in range(episodes):

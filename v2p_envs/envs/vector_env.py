@@ -52,8 +52,7 @@ class TrackingVectorEnv(VectorEnv):
         if self.residual and self.base is not None and not callable(self.base):
             from .wrappers import SB3Base
 
-            single = SB3Base(base)
-            self.base = lambda obs: np.stack([single(o) for o in obs])
+            self.base = SB3Base(base)  # batched: one forward for every copy
         nu = self.core.model.nu
         dim = self.core.obs_dim + (nu if self.residual else 0)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (nu,), np.float32)

@@ -67,7 +67,8 @@ class SB3Base:
             self.obs_rms, self.clip_obs, self.epsilon = vec.obs_rms, vec.clip_obs, vec.epsilon
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
-        obs = np.asarray(observation, dtype=np.float32)[: self.obs_dim]
+        """The base action of one observation (dim,) or of a batch (n, dim) in one forward."""
+        obs = np.asarray(observation, dtype=np.float32)[..., : self.obs_dim]
         if self.obs_rms is not None:
             obs = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
                           -self.clip_obs, self.clip_obs).astype(np.float32)
