@@ -10,7 +10,8 @@ curriculum's threshold factor (episodes end sooner as it tightens to 1, which mo
 Training episodes start at random frames with domain randomisation (the success criterion is the
 evaluation one). When the run has
 ``eval_curve.csv`` (train.py's periodic frame-0 evaluations: the paper's protocol), its success
-rate is drawn as dots and its object position error E_T in a third panel.
+rate is drawn as dots, its object position error E_T in a third panel and the share of the
+reference its episode reached in a fourth (the signal while no evaluation succeeds yet).
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def plot_runs(run_dirs: list[str], output: str | Path, labels: list[str] | None 
     if labels and len(labels) != len(run_dirs):
         raise UsageError("--label", f"{len(run_dirs)} labels (one per run)", len(labels))
     evals = [read_eval_curve(run) for run in run_dirs]
-    n_panels = 3 if any(e is not None for e in evals) else 2
+    n_panels = 4 if any(e is not None for e in evals) else 2
     fig, axes = plt.subplots(1, n_panels, figsize=(5.5 * n_panels, 4), constrained_layout=True)
     ax_sr, ax_ret = axes[0], axes[1]
     ax_cur = None
@@ -102,13 +103,18 @@ def plot_runs(run_dirs: list[str], output: str | Path, labels: list[str] | None 
                        color=color, label=f"{label}: frame-0 eval")
             axes[2].plot(ev["env_steps"], [1000 * v for v in ev["e_t_m"]], "o-", ms=3,
                          color=color, label=label)
+            reached = [100 * f / r for f, r in zip(ev["mean_frames"], ev["reference_frames"],
+                                                   strict=True)]
+            axes[3].plot(ev["env_steps"], reached, "o-", ms=3, color=color, label=label)
     ax_sr.set(xlabel="env steps", ylabel="success rate (%)",
               title="success: training (last 100 episodes), frame-0 eval (dots)")
     ax_ret.set(xlabel="env steps", ylabel="episode return, last 100 episodes",
                title="training episode return")
-    if n_panels == 3:
+    if n_panels == 4:
         axes[2].set(xlabel="env steps", ylabel="E_T (mm)",
                     title="frame-0 eval: mean object position error")
+        axes[3].set(xlabel="env steps", ylabel="frames run / reference frames (%)",
+                    title="frame-0 eval: how far the episode gets", ylim=(-2, 102))
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

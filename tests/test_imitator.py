@@ -3,6 +3,8 @@ reference-action replay's tracking, and the behaviour-cloning fit (recipes/bc.py
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from recipe_modules import load_recipe
@@ -144,3 +146,26 @@ def test_freeze_actor_trains_only_the_critic_until_its_iteration():
     assert not same(critic, model.policy.value_net)
     model.learn(64, callback=[Count(progress), *curve_free], reset_num_timesteps=False)
     assert not same(actor, model.policy.action_net)
+
+
+SHIPPED_IMITATOR = (Path(__file__).resolve().parents[1]
+                    / "recipes/results/imitator_xhand_bc/model.zip")
+
+
+def test_shipped_imitator_tracks_and_drives_a_residual_env():
+    import gymnasium as gym
+
+    from v2p_envs.envs.wrappers import SB3Base
+
+    base = SB3Base(SHIPPED_IMITATOR)
+    # the imitator alone tracks the StackBlocks hand motion (reference 0) to the end
+    row = evaluate_env("V2P/Imitate-XHand-v0", episodes=1, policy=base, natural_motions=0)
+    assert row.successes == 1 and row.tracking["tips_m"] < 0.01
+    # as the base of a residual env: its action is the base action (hand-only prefix)
+    env = gym.make("V2P/StackBlocks-XHand-v0", base=str(SHIPPED_IMITATOR))
+    obs, _ = env.reset(seed=0, options={"eval": True})
+    hand_dim = env.unwrapped.hand_obs_dim
+    np.testing.assert_allclose(env.get_wrapper_attr("base_action"),
+                               np.clip(base(obs[:hand_dim]), -1, 1), atol=1e-6)
+    _, _, term, _, _ = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert not term

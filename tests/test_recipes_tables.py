@@ -39,3 +39,16 @@ def test_table_builder_runs_resumes_and_records_errors(tmp_path):
     before = cell.read_text()
     assert tables.main(argv) == 0
     assert cell.read_text() == before
+
+
+def test_every_recipe_variant_is_a_valid_train_command():
+    tables, train = _tables(), load_recipe("train")
+    variants = tables.load_variants(tables.RECIPES / "variants.yml")
+    assert {"paper", "grouped", "grouped_frame0", "grouped_assist"} <= set(variants)
+    for name, flags in variants.items():
+        config = train.resolve_config(train.parse_args(
+            ["--env", "V2P/PourCup-XHand-v0", *flags]))
+        assert config["env_id"] == "V2P/PourCup-XHand-v0", name
+    assist = train.resolve_config(train.parse_args(
+        ["--env", "V2P/PourCup-XHand-v0", *variants["grouped_assist"]]))
+    assert assist["env_kwargs"]["assist_steps"] == 500000
