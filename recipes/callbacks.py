@@ -279,6 +279,7 @@ def restore_rng(folder: Path) -> None:
 
 
 # --------------------------------------------------------------------------- frame-0 evaluation
+ROBUST_SELECTION_SEED = 10_000  # the best/ selection's robust episodes: seeds 10000..
 EVAL_FIELDS = ("env_steps", "episodes", "successes", "success_rate", "mean_frames",
                "reference_frames", "e_r_rad", "e_t_m", "best")
 
@@ -292,11 +293,14 @@ class FrameZeroEval(_Base):
 
     def __init__(self, env_id: str, run_dir: str | os.PathLike, progress: Progress,
                  env_kwargs: dict | None = None, every: int = 10, episodes: int = 1,
-                 config: dict[str, Any] | None = None, verbose: int = 0) -> None:
+                 config: dict[str, Any] | None = None, verbose: int = 0,
+                 robust_episodes: int = 0) -> None:
         super().__init__(progress, verbose)
         self.env_id, self.run_dir = env_id, Path(run_dir)
         self.env_kwargs = dict(env_kwargs or {})
         self.every, self.episodes = int(every), int(episodes)
+        self.robust_episodes = int(robust_episodes)
+        self.fields = EVAL_FIELDS + (("robust_success_rate",) if self.robust_episodes else ())
         self.config = config
         self.best_key: tuple[float, ...] | None = None
         self.best_dir: str | None = None
@@ -342,7 +346,16 @@ class FrameZeroEval(_Base):
                            **self.env_kwargs)
         # ties broken by the object error (residual) or the fingertip error (imitator)
         e_t = row.e_t_m if row.e_t_m is not None else (row.tracking or {}).get("tips_m", 0.0)
-        key = (row.success_rate, row.mean_frames, -e_t)
+        key: tuple[float, ...] = (row.success_rate, row.mean_frames, -e_t)
+        robust = None
+        if self.robust_episodes:
+            # among policies that pass the nominal episode, prefer the one that also passes
+            # perturbed ones (selection seeds ROBUST_SELECTION_SEED.., never evaluate.py's 0..)
+            if row.success_rate > 0:
+                robust = evaluate_env(self.env_id, episodes=self.robust_episodes, policy=policy,
+                                      protocol="robust", seed=ROBUST_SELECTION_SEED,
+                                      **self.env_kwargs).success_rate
+            key = (row.success_rate, 0.0 if robust is None else robust, row.mean_frames, -e_t)
         improved = self.best_key is None or key > tuple(self.best_key)
         if improved:
             self._save_best(row, key, steps)
@@ -351,12 +364,15 @@ class FrameZeroEval(_Base):
                   "mean_frames": row.mean_frames, "reference_frames": row.reference_frames,
                   "e_r_rad": "" if row.e_r_rad is None else row.e_r_rad,
                   "e_t_m": "" if row.e_t_m is None else row.e_t_m, "best": int(improved)}
-        append_csv_row(self.run_dir / "eval_curve.csv", EVAL_FIELDS, record)
+        if self.robust_episodes:
+            record["robust_success_rate"] = "" if robust is None else robust
+        append_csv_row(self.run_dir / "eval_curve.csv", self.fields, record)
         self.last_eval_steps = steps
         if self.verbose:
             err = "" if row.e_t_m is None else f"  E_T {row.e_t_m:.4f} m"
+            rob = "" if robust is None else f"  robust {robust:.0%}"
             print(f"[frame-0 eval @ {steps}] {row.successes}/{row.episodes} "
-                  f"frames {row.mean_frames:.0f}/{row.reference_frames:.0f}{err}"
+                  f"frames {row.mean_frames:.0f}/{row.reference_frames:.0f}{err}{rob}"
                   + ("  (new best)" if improved else ""), flush=True)
         return row
 

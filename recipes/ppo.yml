@@ -23,6 +23,7 @@ x-train-py:
   checkpoint_every: 25    # PPO iterations
   keep_checkpoints: 3
   eval_every: 10          # PPO iterations between frame-0 evaluations (0: off)
+  eval_robust_episodes: 5 # residual: robust episodes when the frame-0 one succeeds (best/ choice)
 
 # shared by both stages
 x-ppo-paper: &ppo_paper

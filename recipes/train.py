@@ -123,6 +123,10 @@ def parse_args(argv: list[str] | None = None):
     p.add_argument("--freeze-actor", type=int_at_least(0), default=None,
                    help="PPO iterations with the policy frozen while the critic learns (default: "
                    "10 after a --bc-steps warm start, else 0)")
+    p.add_argument("--eval-robust-episodes", type=int_at_least(0), default=None,
+                   help="residual: robust-protocol episodes (seeds 10000..) run when a frame-0 "
+                   "evaluation succeeds, to choose best/ among successes (default: ppo.yml's 5; "
+                   "0: nominal only)")
     p.add_argument("--threads", type=int_at_least(1), default=None,
                    help="physics threads of the batched env (mjbatch; default 2)")
     p.add_argument("--torch-threads", type=int_at_least(1), default=1,
@@ -335,6 +339,7 @@ def _train(args, command: list[str], run_dir: Path, config: dict[str, Any], ckpt
         episodes = venv.vector.core.bank.n_refs if config["stage"] == "imitator" else 1
         evaluator = FrameZeroEval(config["env_id"], run_dir, progress, eval_kwargs,
                                   every=config["eval_every"], episodes=episodes, config=config,
+                                  robust_episodes=config.get("eval_robust_episodes", 0),
                                   verbose=int(args.print_every > 0))
     if state:
         lr_cb.load_state_dict(state.get("lr", {}))

@@ -18,7 +18,8 @@ RUN_KEYS = ("env_id", "stage", "env_kwargs", "curriculum", "n_envs", "seed", "to
 FIXED_ON_RESUME = ("base", "reference", "residual_scale", "log_std_init", "warmup_steps",
                    "curriculum_steps", "n_steps", "n_envs", "seed", "no_randomization",
                    "lr_schedule", "learning_rate", "kl_threshold", "env_option", "bc_steps",
-                   "bc_epochs", "bc_noise", "bc_std", "freeze_actor", "init_from")
+                   "bc_epochs", "bc_noise", "bc_std", "freeze_actor", "init_from",
+                   "eval_robust_episodes")
 BC_DEFAULTS = {"epochs": 60, "noise": 0.02,
                "std": {"wrist_pos": 0.005, "wrist_rot": 0.005, "fingers": 0.03}}
 
@@ -154,6 +155,9 @@ def resolve_config(args) -> dict[str, Any]:
         "keep_checkpoints": int(args.keep_checkpoints or recipe.get("keep_checkpoints", 3)),
         "eval_every": int(args.eval_every if args.eval_every is not None
                           else recipe.get("eval_every", 10)),
+        "eval_robust_episodes": int(args.eval_robust_episodes if args.eval_robust_episodes
+                                    is not None else recipe.get("eval_robust_episodes", 0))
+        if residual else 0,
         "bc": bc,
         "init_from": init_from,
         "freeze_actor": int(args.freeze_actor if args.freeze_actor is not None

@@ -306,3 +306,34 @@ def test_recipe_help_renders(script):
     out = subprocess.run([sys.executable, str(path), "--help"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "usage" in out.stdout
+
+
+def test_best_is_chosen_on_robust_episodes_among_nominal_successes(tmp_path, monkeypatch):
+    callbacks = _load("callbacks")
+    from v2p_envs.envs import evaluate as ev
+
+    calls = []
+    robust_sr = iter([0.2, 0.8, 0.4])
+
+    def fake_evaluate_env(env_id, episodes=1, policy=None, protocol="nominal", seed=0, **kw):
+        calls.append((protocol, episodes, seed))
+        sr = next(robust_sr) if protocol == "robust" else 1.0
+        return ev.EvalRow(env_id, episodes, int(sr * episodes), sr, 0.1, 0.005, 168.0, 168.0,
+                          {}, protocol, (seed, seed + episodes - 1))
+
+    monkeypatch.setattr(ev, "evaluate_env", fake_evaluate_env)
+    progress = callbacks.Progress()
+    cb = callbacks.FrameZeroEval(ENV_ID, tmp_path, progress, robust_episodes=5)
+    saved = []
+    monkeypatch.setattr(cb, "_save_best", lambda row, key, steps: (
+        saved.append((steps, key)), setattr(cb, "best_key", key)))
+    cb.model = SimpleNamespace(get_env=lambda: None, predict=lambda o, deterministic: (o, None))
+    for steps in (100, 200, 300):
+        progress.env_steps = steps
+        cb.evaluate()
+    # every evaluation passed the nominal episode; best/ moved only to the most robust one
+    assert [s for s, _ in saved] == [100, 200]
+    assert saved[-1][1][:2] == (1.0, 0.8)
+    assert [c for c in calls if c[0] == "robust"] == [("robust", 5, 10_000)] * 3
+    rows = (tmp_path / "eval_curve.csv").read_text().splitlines()
+    assert rows[0].endswith("robust_success_rate") and rows[2].endswith(",0.8")
