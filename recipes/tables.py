@@ -260,7 +260,8 @@ def _frames(x: Any, of: Any) -> str:
 def markdown(rows: list[dict[str, Any]]) -> str:
     lines = ["Nominal: the paper's frame-0 episode (deterministic); robust: seeded frame-0 "
              "episodes with a small object offset/yaw, friction and mass each. Policy: the "
-             "run's best/ (chosen on the nominal frame-0 evaluation during training).", "",
+             "run's best/ (chosen during training on the nominal frame-0 episode, then among "
+             "its successes on 5 robust episodes with seeds 10000.., disjoint from these).", "",
              "| env id | reference | recipe | steps | policy nominal (frames) | replay nominal "
              "(frames) | policy robust SR | replay robust SR | policy E_T (m) | status |",
              "|---|---|---|---|---|---|---|---|---|---|"]
