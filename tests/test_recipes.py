@@ -337,3 +337,27 @@ def test_best_is_chosen_on_robust_episodes_among_nominal_successes(tmp_path, mon
     assert [c for c in calls if c[0] == "robust"] == [("robust", 5, 10_000)] * 3
     rows = (tmp_path / "eval_curve.csv").read_text().splitlines()
     assert rows[0].endswith("robust_success_rate") and rows[2].endswith(",0.8")
+
+
+def test_reference_phases_from_height_and_tip_distance():
+    trace = _load("trace")
+    z = np.r_[np.zeros(10), np.linspace(0, 0.05, 6), np.full(6, 0.05), np.linspace(0.05, 0, 4)]
+    tips = np.full((z.size, 2), 0.05)
+    tips[5:, 0] = 0.0  # a fingertip touches from frame 5
+    phases = [trace.PHASES[p] for p in trace.reference_phases(z, tips)]
+    # lifted once 1 cm above the start (frame 12), lift until the peak (15), released once
+    # back within 1 cm (frame 25)
+    assert phases[:5] == ["approach"] * 5 and phases[5:12] == ["grasp"] * 7
+    assert phases[12:16] == ["lift"] * 4 and phases[16:25] == ["transport"] * 9
+    assert phases[25:] == ["release"]
+
+
+def test_trace_of_the_replay_names_the_failure(tmp_path, capsys):
+    trace = _load("trace")
+    out = tmp_path / "trace"
+    assert trace.main(["--env", "V2P/StackBlocks-XHand-v0", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "failed at frame 70/168 (lift): object_pos" in text
+    rows = (out / "trace.csv").read_text().splitlines()
+    assert len(rows) == 1 + 70 and rows[0].startswith("frame,") and "force_thumb" in rows[0]
+    assert (out / "trace.png").stat().st_size > 10_000
