@@ -14,7 +14,9 @@ state is ``<out>/cells/<cell>/cell.json`` (written atomically): a finished cell 
 started one resumes (``train.py --resume``; a run survives SIGKILL), a failing one records its
 error and the next cell goes on. SIGINT / SIGTERM stop the running cell (it saves a
 checkpoint) and exit after writing the tables. After every cell ``<out>/policies.{json,md,csv}``
-are rewritten from all cells.
+are rewritten from all cells, and with ``--publish DIR`` the paper-layout report of
+``policy_report.py`` in ``DIR``. The progress bar's ETA comes from the measured env steps/s of
+the cells trained so far.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cli_common import Parser, UsageError, int_at_least, run  # noqa: E402
+from cli_common import Parser, UsageError, check_creatable_dir, int_at_least, run  # noqa: E402
 
 RECIPES = Path(__file__).resolve().parent
 TASKS = ("StackBlocks", "PourCup", "PlaceOrange", "PourMug", "UseBrush", "Hammer",
@@ -64,8 +66,10 @@ def plan_cells(plan: str, recipe: str) -> list[dict[str, str]]:
         pairs += [(f"{t}-{h}", "full") for h in others for t in TASKS if t not in PAPER_TASKS]
     else:
         raise UsageError("--plan", "dev, paper or a YAML list of {env_id, reference}", plan)
+    # a reference given as a file is named by its stem: the cell name is a folder name
     return [{"env_id": f"V2P/{pair}-v0", "reference": ref, "recipe": recipe,
-             "cell": f"{pair}__{ref}__{recipe}"} for pair, ref in pairs]
+             "cell": f"{pair}__{Path(ref).stem if ref.endswith('.npz') else ref}__{recipe}"}
+            for pair, ref in pairs]
 
 
 def load_variants(path: Path) -> dict[str, list[str]]:
@@ -95,6 +99,10 @@ def parse_args(argv: list[str] | None = None):
     p.add_argument("--n-envs", type=int_at_least(1), default=None)
     p.add_argument("--only", nargs="+", default=None, help="cell names or env names to run")
     p.add_argument("--out", type=Path, default=Path("out/tables"))
+    p.add_argument("--publish", type=Path, default=None,
+                   help="also write the paper-layout report (recipes/policy_report.py: "
+                   "policies.{md,csv,json}, heatmap and ablation PNGs, curves) here after "
+                   "every cell, e.g. benchmarks/results")
     return p.parse_args(argv)
 
 
@@ -190,7 +198,7 @@ def _results(path: Path) -> dict[str, Any]:
         out[f"{who}_{row['protocol']}"] = {
             k: row[k] for k in ("success_rate", "successes", "episodes", "mean_frames",
                                 "reference_frames", "e_r_rad", "e_t_m", "fail_reasons",
-                                "seeds")}
+                                "seeds", "fail_phases", "episode_frames") if k in row}
     return out
 
 
@@ -298,28 +306,57 @@ def _main(argv: list[str] | None) -> int:
             raise UsageError("--only", "cell names or env names of the plan", args.only)
     from tqdm.auto import tqdm
 
+    if args.publish is not None:
+        check_creatable_dir(args.publish, "--publish")
     args.out.mkdir(parents=True, exist_ok=True)
     code = 0
-    bar = tqdm(cells, desc="cells", unit="cell")
+    todo = [c for c in cells if not _finished(args.out, c, args.steps)]
+    rates: list[float] = []
+    bar = tqdm(todo, desc="cells", unit="cell", initial=len(cells) - len(todo), total=len(cells))
     try:
-        for cell in bar:
-            path = args.out / "cells" / cell["cell"] / "cell.json"
-            if path.is_file():
-                old = json.loads(path.read_text())
-                if old.get("status") == "done" and old.get("steps", 0) >= args.steps:
-                    continue
-            bar.set_postfix_str(cell["cell"])
+        for k, cell in enumerate(todo):
+            eta = _eta(rates, (len(todo) - k) * args.steps)
+            bar.set_postfix_str(f"{cell['cell']}{eta}")
             state = run_cell(cell, args, variants[args.recipe])
+            rate = (state.get("training") or {}).get("steps_per_s")
+            if rate:
+                rates.append(float(rate))
             write_tables(args.out, cells)
+            _publish(args)
+            bar.update(1)
             if state["status"] == "error":
                 print(f"cell {cell['cell']}: error: {state['error']}", file=sys.stderr)
     except Stop as stop:
         code = stop.code
         print("stopped (signal): finished cells are kept; resume with the same command",
               file=sys.stderr)
+    bar.close()
     rows = write_tables(args.out, cells)
+    _publish(args)
     print(markdown(rows))
     return code
+
+
+def _finished(out: Path, cell: dict[str, str], steps: int) -> bool:
+    path = out / "cells" / cell["cell"] / "cell.json"
+    if not path.is_file():
+        return False
+    old = json.loads(path.read_text())
+    return old.get("status") == "done" and old.get("steps", 0) >= steps
+
+
+def _eta(rates: list[float], steps_left: int) -> str:
+    """`` eta ~3.2 h`` from the mean measured env steps/s of the cells trained so far."""
+    if not rates:
+        return ""
+    return f" eta ~{steps_left / (sum(rates) / len(rates)) / 3600:.1f} h"
+
+
+def _publish(args) -> None:
+    if args.publish is not None:
+        import policy_report
+
+        policy_report.publish(args.out, args.publish, len(plan_cells(args.plan, args.recipe)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,9 +8,10 @@ Writes ``OUT/trace.csv`` (one row per step: frame, every tracking error, each fi
 force on the object, the object's and its reference's height, the phase) and ``OUT/trace.png``
 (errors against their thresholds, tip forces, object height), and prints the frame and reason
 of the failure and the phase it falls in. Phases come from the reference alone
-(:func:`reference_phases`): ``approach`` before any reference fingertip is within 1 cm of the
-object, ``grasp`` from then until the reference object has risen 1 cm, ``lift`` while it keeps
-rising, ``transport`` while it is up, ``release`` once it is back within 1 cm of its start height.
+(:mod:`v2p_envs.envs.phases`): ``approach`` before any reference fingertip is within 1 cm of
+the object, ``grasp`` from then until the reference object has risen 1 cm, ``lift`` while it
+keeps rising, ``transport`` while it is up, ``release`` once it is back within 1 cm of its start
+height.
 """
 
 from __future__ import annotations
@@ -25,30 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from cli_common import Parser, UsageError, check_creatable_dir, check_env_id, run  # noqa: E402
 
-PHASES = ("approach", "grasp", "lift", "transport", "release")
-NEAR_M = 0.01  # a reference fingertip this close to the surface counts as contact
-LIFT_M = 0.01  # the reference object this far above its start counts as lifted
-
-
-def reference_phases(object_z: np.ndarray, tip_surface_m: np.ndarray) -> np.ndarray:
-    """Phase index (into :data:`PHASES`) of every frame of a reference, from the object height
-    (T,) and the reference fingertips' distances to the object surface (T, n_tips)."""
-    t = object_z.size
-    rise = object_z - object_z[0]
-    touch = np.flatnonzero((tip_surface_m < NEAR_M).any(1))
-    up = np.flatnonzero(rise > LIFT_M)
-    phase = np.zeros(t, int)
-    if touch.size:
-        phase[touch[0]:] = 1
-    if up.size:
-        first_up = up[0]
-        peak = first_up + int(np.argmax(object_z[first_up:]))
-        phase[first_up:] = 3
-        phase[first_up:peak + 1] = 2
-        down = np.flatnonzero(rise[peak:] <= LIFT_M)
-        if down.size:
-            phase[peak + down[0]:] = 4
-    return phase
+from v2p_envs.envs.phases import PHASES, bank_phases, reference_phases  # noqa: E402,F401
 
 
 def parse_args(argv: list[str] | None = None):
@@ -94,11 +72,7 @@ def trace_episode(env_id: str, policy: Any, kwargs: dict[str, Any], protocol: st
             reasons = info.get("fail_reasons", [])
             break
     length = int(bank.length[ref])
-    phases = None
-    if core.task is not None:
-        sl = slice(bank.offset[ref], bank.offset[ref] + length)
-        obj_z = bank.points[sl, -1, 2]
-        phases = reference_phases(obj_z, bank.tip_surface_m[sl])
+    phases = bank_phases(core, ref)
     env.close()
     return {"rows": rows, "success": bool(info.get("success", False)), "reasons": reasons,
             "length": length, "phases": phases,

@@ -20,10 +20,12 @@ Two protocols (:data:`PROTOCOLS`), both from frame 0 with the deterministic poli
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .phases import bank_phases, phase_at
 
 
 @dataclass
@@ -42,6 +44,10 @@ class EvalRow:
     # mean hand tracking error over every step run: wrist_pos_m, wrist_rot_rad, tips_m (mean
     # over the fingertips), joints_rad (mean |q - q_ref| over the joints)
     tracking: dict[str, float] | None = None
+    # failed episodes by the phase of the reference they failed in (see :mod:`.phases`), then
+    # by reason: {"lift": {"object_pos": 3}, ...}; and every episode's steps run
+    fail_phases: dict[str, dict[str, int]] = field(default_factory=dict)
+    episode_frames: list[int] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -80,6 +86,8 @@ def evaluate_env(env_id: str, episodes: int | None = 1, policy: Callable[[np.nda
     n_refs = int(core.bank.n_refs)
     episodes = n_refs if episodes is None else episodes
     tip_cols = [k for k, c in enumerate(core.error_columns) if c.startswith("tip_")]
+    phases: dict[int, Any] = {}
+    by_phase: dict[str, dict[str, int]] = {}
     col = core.error_index
     for ep in range(episodes):
         options = {"eval": True, "perturb": True} if robust else {"eval": True,
@@ -108,9 +116,17 @@ def evaluate_env(env_id: str, episodes: int | None = 1, policy: Callable[[np.nda
                 frames_out.append(env.render())
             if term or trunc:
                 break
-        successes += int(info.get("success", False))
+        success = bool(info.get("success", False))
+        successes += int(success)
         for r in info.get("fail_reasons", []):
             reasons[r] = reasons.get(r, 0) + 1
+        if not success:
+            ref = int(core.ref[0])
+            if ref not in phases:
+                phases[ref] = bank_phases(core, ref)
+            where = by_phase.setdefault(phase_at(phases[ref], int(info.get("frame", n))), {})
+            for r in info.get("fail_reasons", []) or ["truncated"]:
+                where[r] = where.get(r, 0) + 1
         frames.append(n)
         if rot:
             e_r.append(float(np.mean(rot)))
@@ -123,7 +139,8 @@ def evaluate_env(env_id: str, episodes: int | None = 1, policy: Callable[[np.nda
                    float(np.mean(frames)), float(np.mean(lengths)), reasons, protocol,
                    (seed, seed + episodes - 1),
                    dict(zip(("wrist_pos_m", "wrist_rot_rad", "tips_m", "joints_rad"),
-                            (track / max(sum(frames), 1)).tolist(), strict=True)))
+                            (track / max(sum(frames), 1)).tolist(), strict=True)),
+                   by_phase, frames)
 
 
 def _is_residual(env: Any) -> bool:
