@@ -74,13 +74,21 @@ def load_cells(cells_dir: Path) -> list[dict[str, Any]]:
     folder = cells_dir / "cells"
     if not folder.is_dir():
         raise UsageError("cells", "a tables.py output folder (holding cells/)", str(cells_dir))
+    from tables import _results
+
     states = []
     for path in sorted(folder.glob("*/cell.json")):
+        evaluation = path.parent / "eval" / "eval.json"
         try:
-            states.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as exc:
+            state = json.loads(path.read_text())
+            # the evaluation itself holds every field (a cell written by an older tables.py
+            # kept fewer of them)
+            if state.get("status") == "done" and evaluation.is_file():
+                state["results"] = _results(evaluation)
+        except (OSError, json.JSONDecodeError, KeyError) as exc:
             raise UsageError(str(path), "a cell state written by tables.py", "unreadable",
                              str(exc)) from None
+        states.append(state)
     return states
 
 
