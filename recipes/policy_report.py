@@ -85,11 +85,24 @@ def load_cells(cells_dir: Path) -> list[dict[str, Any]]:
             # kept fewer of them)
             if state.get("status") == "done" and evaluation.is_file():
                 state["results"] = _results(evaluation)
+            state["train_time_s"] = _train_time(path.parent / "run" / "curve.csv")
         except (OSError, json.JSONDecodeError, KeyError) as exc:
             raise UsageError(str(path), "a cell state written by tables.py", "unreadable",
                              str(exc)) from None
         states.append(state)
     return states
+
+
+def _train_time(curve: Path) -> float | None:
+    """Training seconds over every session of a run (``curve.csv``'s cumulative ``time_s``)."""
+    if not curve.is_file():
+        return None
+    with open(curve, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    try:
+        return float(rows[-1]["time_s"]) if rows else None
+    except (KeyError, ValueError):
+        return None
 
 
 def cell_row(state: dict[str, Any]) -> dict[str, Any]:
@@ -122,8 +135,9 @@ def cell_row(state: dict[str, Any]) -> dict[str, Any]:
         "policy_robust_e_t_m": get("policy_robust", "e_t_m"),
         "policy_fail_phases": get("policy_robust", "fail_phases") or {},
         "replay_fail_phases": get("replay_robust", "fail_phases") or {},
-        "train_s": state.get("train_s"),
-        "steps_per_s": (state.get("training") or {}).get("steps_per_s"),
+        "train_s": state.get("train_time_s"),
+        "steps_per_s": (state["steps"] / state["train_time_s"]) if state.get("train_time_s")
+        else None,
         "error": state.get("error", ""),
     }
 
@@ -276,6 +290,27 @@ def ordering_line(idx: dict) -> str:
                                                                           strict=True)) + ").")
 
 
+def cost_lines(rows: list[dict[str, Any]], meta: dict[str, Any]) -> list[str]:
+    """What is left of the plan and what it costs at the measured training speed."""
+    done = [r for r in rows if _done(r) and r["train_s"]]
+    left = meta["n_cells"] - sum(_done(r) for r in rows)
+    if left <= 0:
+        return ["## Cost", "", "Every cell of the plan is done."]
+    if not done:
+        return ["## Cost", "", f"{left} cells left; no cell trained yet to measure the cost."]
+    per_cell = sum(r["train_s"] for r in done) / len(done)
+    rate = _mean([r["steps_per_s"] for r in done])
+    started = [r["cell"] for r in rows if r["status"] in ("training", "interrupted")]
+    text = (f"{left} cells left of {meta['n_cells']}. Measured on the cells done so far: "
+            f"{per_cell / 60:.0f} min of training per cell (mean {rate:.0f} env steps/s; 2 CPU "
+            f"cores shared with other work), so about "
+            f"{left * per_cell / 3600:.0f} h more of training, plus about 2-4 min of "
+            "evaluation per cell.")
+    if started:
+        text += f" In progress (resumes where it stopped): {', '.join(started)}."
+    return ["## Cost", "", text]
+
+
 def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     idx = _index(rows)
     n_done = sum(_done(r) for r in rows)
@@ -296,6 +331,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         "transport, release; reasons are the evaluation thresholds that ended the episode "
         "(an episode can hit several).", "", *analysis_table(rows), "", *hand_sentences(rows),
     ]
+    lines += ["", *cost_lines(rows, meta)]
     errors = [r for r in rows if r["status"] == "error"]
     if errors:
         lines += ["", "## Cells that errored", ""]
