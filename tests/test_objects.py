@@ -31,6 +31,11 @@ REALISTIC = {
     "board": ((0.1, 0.4), (0.14, 0.2)),
     "toothpaste": ((0.05, 0.2), (0.14, 0.2)),
     "hammer_rest": ((0.03, 0.3), (0.05, 0.12)),
+    "bottle": ((0.1, 0.6), (0.15, 0.25)),  # 0.5 l, empty to full
+    "jar": ((0.2, 0.6), (0.08, 0.15)),
+    "jar_lid": ((0.01, 0.06), (0.06, 0.1)),
+    "box": ((0.1, 0.5), (0.2, 0.35)),
+    "bar": ((0.05, 0.3), (0.2, 0.35)),
 }
 # Objects of one material: MuJoCo's centre of mass must match the uniform-density mesh's.
 UNIFORM = ("block", "cup", "mug", "orange", "plate", "bowl", "glass")

@@ -277,10 +277,18 @@ TASK_ENV_NAMES: tuple[str, ...] = tuple(_BY_ENV_NAME)
 
 
 def get_task(name: str) -> TaskSpec:
-    """The task with key ``name`` ("place_orange") or env name ("PlaceOrange").
+    """The task with key ``name`` ("place_orange") or env name ("PlaceOrange"), or one hand's
+    view of a bimanual task ("open_jar/left", :mod:`v2p_envs.bimanual_tasks`).
 
     Raises :class:`UnknownTaskError` (a ValueError) listing the known names otherwise."""
     task = _BY_KEY.get(name) or _BY_ENV_NAME.get(name)
+    if task is None and "/" in name:  # one hand of a bimanual task, "<task>/<side>"
+        from v2p_envs.bimanual_tasks import hand_task  # lazy: that module builds on this one
+
+        try:
+            return hand_task(name)
+        except UnknownTaskError:
+            pass
     if task is None:
         known = ", ".join(f"{t.name} ({t.env_name})" for t in _TASKS)
         raise UnknownTaskError(f"unknown task {name!r}; known tasks: {known}")
