@@ -510,6 +510,9 @@ def load_demo(path: str | os.PathLike) -> HumanDemo | RobotDemo:
             "(file)", "a readable npz archive", f"{type(exc).__name__}: {exc}", path=path
         ) from exc
     kinds = {HUMAN_SCHEMA: HumanDemo, ROBOT_SCHEMA: RobotDemo}
+    if schema.startswith("v2p.bimanual_"):
+        raise DemoValidationError("schema", f"one of {list(kinds)} (a bimanual file loads with "
+                                  "v2p_envs.bimanual.load_bimanual)", repr(schema), path=path)
     if schema not in kinds:
         raise DemoValidationError("schema", f"one of {list(kinds)}", repr(schema), path=path)
     return kinds[schema].load(path)
