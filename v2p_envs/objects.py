@@ -401,7 +401,7 @@ _BRISTLE = {"rgba": (0.15, 0.12, 0.1, 1.0), "friction": _fr(0.6)}
 # a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg, the toothbrush's rest (its head on the carton).
 # Bimanual tasks (v2p_envs.bimanual_tasks): a half-full 0.5 l PET bottle 6.4 x 17 cm ~0.3 kg; a
 # glass jar 8 x 9 cm ~0.3 kg and its screw lid 8.4 x 1.6 cm ~30 g (a free body resting on it);
-# a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden bar 26 x 4 x 4 cm ~0.12 kg (the hand-over).
+# a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden bar 26 x 4 x 4 cm ~0.12 kg (hand-over).
 # Sliding friction by material: wood/ceramic 0.5, glass/plastic/steel 0.4, peel 0.8, grips 0.6-0.7.
 # fmt: off
 _CATALOGUE: tuple[ObjectDef, ...] = (
