@@ -128,7 +128,8 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         "pour_bottle", "PourBottle", "Pouring from a bottle into a held cup",
         (TaskObject("bottle", "bottle", "manipulated", (0.14, -0.06, 0.0)),
          TaskObject("cup", "cup", "manipulated", (-0.12, -0.06, 0.0))),
-        (HandRole("right", "bottle", "power", _unit(1.0, -1.0, 0.0), envelop=True),
+        (HandRole("right", "bottle", "power", _unit(1.0, -1.0, 0.0), envelop=True,
+                  site=((0.0, 0.0, 0.06), (0.0, 0.0, 1.0), (0,))),
          HandRole("left", "cup", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
                   thumb_on_rim=True)),
         "The right hand wraps the bottle, the left the cup; both lift them about 12 cm and meet "
@@ -140,7 +141,8 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         (TaskObject("jar", "jar", "manipulated", (-0.05, -0.04, 0.0)),
          TaskObject("lid", "jar_lid", "manipulated", (-0.05, -0.04, 0.09))),
         (HandRole("right", "lid", "top", _unit(0.3, -0.3, 1.0)),
-         HandRole("left", "jar", "power", _unit(-1.0, -1.0, 0.0), envelop=True)),
+         HandRole("left", "jar", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
+                  site=((0.0, 0.0, 0.045), (0.0, 0.0, 1.0), None))),
         "The left hand wraps the jar and lifts it 3 cm; the right hand grips the lid from above, "
         "turns it 90 degrees, lifts it off, carries it to the right and sets it on the table; "
         "the left hand puts the jar down; both let go.",
