@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|")
     for task in args.task:
         start = time.perf_counter()
-        gt = build_bimanual_gt(task, np.random.default_rng([args.seed, BIMANUAL_TASK_NAMES.index(task)]))
+        rng = np.random.default_rng([args.seed, BIMANUAL_TASK_NAMES.index(task)])
+        gt = build_bimanual_gt(task, rng)
         synth_s = time.perf_counter() - start
         result = feasibility(gt)
         result |= {"n_frames": gt.n_frames, "synth_s": round(synth_s, 1),
