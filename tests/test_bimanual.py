@@ -145,3 +145,79 @@ def test_tasks_and_their_hand_views():
         get_task("open_jar/middle")
     with pytest.raises(UnknownTaskError):
         get_task("open_jar")  # a bimanual task is not a single-hand one
+
+
+# --------------------------------------------------------------------------- scripts and scene
+@pytest.mark.parametrize("task", BIMANUAL_TASK_NAMES)
+def test_scripts_rest_a_hands_object_while_it_grasps_or_lets_go(task):
+    from v2p_envs.synth.bimanual_motion import bimanual_path
+
+    path = bimanual_path(task)
+    spec = get_bimanual_task(task)
+    assert path.pose.shape == (len(path.times_s), len(spec.objects), 7)
+    np.testing.assert_allclose(np.linalg.norm(path.pose[..., 3:], axis=-1), 1.0, atol=1e-9)
+    for side in ("right", "left"):
+        states = np.array(path.state[side])
+        k = path.object_names.index(spec.role(side).object)
+        for name in ("approach", "close", "release"):
+            idx = np.flatnonzero(states == name)
+            assert len(idx), f"{side} never does {name}"
+            runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+            for run in runs:
+                assert np.ptp(path.pose[run, k], axis=0).max() < 1e-9, (side, name)
+        held = np.flatnonzero(states == "hold")
+        assert np.flatnonzero(states == "close")[-1] < held[0] < held[-1]
+        assert np.flatnonzero(states == "release")[0] > held[-1]
+    for o in spec.manipulated:  # every held object is moved
+        k = path.object_names.index(o.name)
+        assert np.linalg.norm(path.pose[:, k, :3] - path.pose[0, k, :3], axis=1).max() > 0.025
+
+
+def test_handover_has_both_hands_on_the_bar_between_the_grasps():
+    from v2p_envs.synth.bimanual_motion import bimanual_path
+
+    path = bimanual_path("handover_bar")
+    right, left = np.array(path.state["right"]), np.array(path.state["left"])
+    both = np.flatnonzero((right == "hold") & (left == "close"))
+    assert len(both) > 10
+    assert (left[: np.flatnonzero(right == "hold")[0]] == "far").all()  # left waits
+    assert (right[np.flatnonzero(left == "release")] == "away").all()
+    bar = path.pose[:, 0, :3]
+    assert bar[0, 0] > 0.05 and bar[-1, 0] < -0.05  # right half of the table to the left half
+
+
+def _parked(side: str, hand, object_pose: np.ndarray, task: str = "open_jar") -> RobotDemo:
+    n = len(object_pose)
+    qpos = np.zeros((n, 6 + hand.n_joints))
+    qpos[:, :3] = [0.3 if side == "right" else -0.3, -0.3, 0.4]
+    return RobotDemo(hand="arti_mano", task=f"{task}/{side}", fps=30.0, qpos=qpos,
+                     joint_names=hand.joint_names, tip_pos=np.zeros((n, 5, 3)),
+                     keypoint_pos=np.zeros((n, 1, 3)), object_names=("jar", "lid"),
+                     object_pose=object_pose, side=side)
+
+
+def test_two_hand_scene_and_replay_score_every_manipulated_object():
+    from v2p_envs.hands import load_hand
+    from v2p_envs.sim.bimanual_replay import build_bimanual_scene, replay_bimanual
+
+    hands = {s: load_hand("arti_mano", side=s) for s in ("right", "left")}
+    spec, prefixes = build_bimanual_scene("open_jar", hands)
+    model = spec.compile()
+    assert prefixes == {"right": "right/", "left": "left/"}
+    for side in prefixes:
+        assert sum(model.actuator(i).name.startswith(f"{side}/") for i in range(model.nu)) == 28
+    with pytest.raises(ValueError, match="left hand model"):
+        build_bimanual_scene("open_jar", {"right": hands["left"]})
+
+    rest = np.tile(_human("right").object_pose[:1], (12, 1, 1))  # the lid resting on the jar
+    pair = BimanualDemo(*(_parked(s, hands[s], rest) for s in ("right", "left")))
+    result = replay_bimanual(pair)
+    assert result.success
+    assert max(e.max() for e in result.pos_error_m.values()) < 0.002
+    moved = rest.copy()
+    moved[6:, 1, 2] += 0.05  # the reference lifts the lid, no hand does
+    result = replay_bimanual(pair, object_reference=moved)
+    summary = result.summary()
+    assert not result.success
+    assert summary["lid"]["first_failure_frame"] == 6
+    assert summary["jar"]["first_failure_frame"] is None

@@ -11,6 +11,7 @@ the object's symmetry): the GT feasibility check of the bimanual tasks.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from dataclasses import replace as _replace
 
@@ -73,9 +74,12 @@ class BimanualReplayResult:
 
 def replay_bimanual(pair: BimanualDemo[RobotDemo], config: ReplayConfig | None = None,
                     object_reference: np.ndarray | None = None,
-                    targets: str = "qpos") -> BimanualReplayResult:
+                    targets: str = "qpos",
+                    observe: Callable[[mujoco.MjModel, mujoco.MjData, int], None] | None = None,
+                    ) -> BimanualReplayResult:
     """Replay both hands of ``pair`` in its task's scene (see :func:`~v2p_envs.sim.replay.replay`
-    for ``object_reference`` and ``targets``)."""
+    for ``object_reference`` and ``targets``); ``observe(model, data, t)`` runs after frame t
+    (to record or render the state)."""
     from ..bimanual_tasks import get_bimanual_task
     from ..hands import load_hand
     from ..objects import get_object
@@ -124,6 +128,8 @@ def replay_bimanual(pair: BimanualDemo[RobotDemo], config: ReplayConfig | None =
             for _ in range(substeps):
                 mujoco.mj_step(model, data)
         sim[t, :, :3], sim[t, :, 3:] = data.xpos[bodies], data.xquat[bodies]
+        if observe is not None:
+            observe(model, data, t)
     pos_err, rot_err = {}, {}
     for j, name in enumerate(scored):
         ref = reference[:, list(pair.object_names).index(name)]

@@ -25,7 +25,7 @@ from .task_motion import APPROACH_S, GRASP_S, RETREAT_S, SQUEEZE_S, Pose, rotate
 HAND_STATES = ("far", "approach", "close", "hold", "release", "away")
 Segment = tuple[str, float, dict[str, Pose], tuple[str, str]]  # hands: (right, left)
 CLOSE_S = GRASP_S + SQUEEZE_S
-POUR_TILT_RAD = np.deg2rad(75.0)
+POUR_TILT_RAD = np.deg2rad(70.0)
 
 
 def _init(task: BimanualTaskSpec, name: str) -> Pose:
@@ -47,10 +47,12 @@ def _start() -> list[Segment]:
 
 def _pour_bottle(task: BimanualTaskSpec) -> list[Segment]:
     """Both lift; the cup waits in front, the bottle tilts about its body so that its neck ends
-    3 cm above the cup's mouth, tilts back; both go back."""
+    6 cm above the cup's mouth, 1.5 cm in from its centre, tilts back; both go back. (With the
+    neck 3 cm above the mouth's centre the bottle's shoulder hit the rim and knocked the cup out
+    of the hand.)"""
     b0, c0 = _init(task, "bottle"), _init(task, "cup")
-    cup = _at(c0, (-0.04, -0.02, 0.10))
-    neck_target = cup[0] + [0.0, 0.0, 0.10 + 0.03]  # cup mouth (10 cm tall) + 3 cm
+    cup = _at(c0, (-0.06, -0.02, 0.10))
+    neck_target = cup[0] + [0.015, 0.0, 0.10 + 0.06]  # cup mouth (10 cm tall) + 6 cm
     pivot_up = np.array([0.0, 0.0, 0.08])  # bottle frame: the body's upper half
     tilt = Rotation.from_rotvec([0.0, -POUR_TILT_RAD, 0.0])  # the neck towards -x, the cup
     pivot = neck_target - tilt.apply([0.0, 0.0, 0.17] - pivot_up)
@@ -153,7 +155,7 @@ def bimanual_path(task: BimanualTaskSpec | str, fps: float = 30.0) -> BimanualPa
     k = np.clip(np.searchsorted(t_end, times, side="right"), 1, len(segs))  # segment k-1
     elapsed = times - t_end[k - 1]
     duration = t_end[k] - t_end[k - 1]
-    s = min_jerk(np.clip(elapsed / duration, 0.0, 1.0))
+    s = np.clip(min_jerk(np.clip(elapsed / duration, 0.0, 1.0)), 0.0, 1.0)
     for j, name in enumerate(names):
         for seg in np.unique(k):
             idx = np.flatnonzero(k == seg)
