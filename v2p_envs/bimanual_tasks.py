@@ -143,9 +143,9 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         (HandRole("right", "lid", "top", _unit(0.3, -0.3, 1.0)),
          HandRole("left", "jar", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
                   site=((0.0, 0.0, 0.045), (0.0, 0.0, 1.0), None))),
-        "The left hand wraps the jar and lifts it 3 cm; the right hand grips the lid from above, "
-        "turns it 90 degrees, lifts it off, carries it to the right and sets it on the table; "
-        "the left hand puts the jar down; both let go.",
+        "The left hand wraps the jar and holds it steady on the table; the right hand grips the "
+        "lid from above, turns it 60 degrees, lifts it off, carries it to the right and sets it "
+        "on the table; both let go.",
     ),
     BimanualTaskSpec(
         "lift_box", "LiftBox", "Lifting a box with both hands",
@@ -160,9 +160,9 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
     BimanualTaskSpec(
         "handover_bar", "HandoverBar", "Handing a bar over from the right hand to the left",
         (TaskObject("bar", "bar", "manipulated", (0.12, -0.06, 0.0)),),
-        (HandRole("right", "bar", "power", _unit(0.3, -0.3, 1.0),
+        (HandRole("right", "bar", "power", _unit(0.3, -0.3, 1.0), envelop=True,
                   site=((0.07, 0.0, 0.02), (1.0, 0.0, 0.0), None)),
-         HandRole("left", "bar", "power", _unit(-0.3, -0.3, 1.0),
+         HandRole("left", "bar", "power", _unit(-0.3, -0.3, 1.0), envelop=True,
                   site=((-0.07, 0.0, 0.02), (1.0, 0.0, 0.0), None))),
         "The right hand grips the bar's right half from above, lifts it and brings it to the "
         "middle; the left hand grips its left half, the right hand lets go and withdraws; the "

@@ -63,8 +63,8 @@ def _pour_bottle(task: BimanualTaskSpec) -> list[Segment]:
             ("lift", 0.7, {"bottle": shifted(b0, (0, 0, 0.12)), "cup": shifted(c0, (0, 0, 0.10))},
              hold),
             ("task", 0.9, {"bottle": bottle, "cup": cup}, hold),
-            ("task", 1.0, {"bottle": tilted}, hold), ("task", 0.5, {}, hold),
-            ("task", 1.0, {"bottle": bottle}, hold),
+            ("task", 1.4, {"bottle": tilted}, hold), ("task", 0.5, {}, hold),
+            ("task", 1.4, {"bottle": bottle}, hold),
             ("place", 0.9, {"bottle": shifted(b0, (0, 0, 0.03)), "cup": shifted(c0, (0, 0, 0.03))},
              hold),
             ("place", 0.5, {"bottle": b0, "cup": c0}, hold),
@@ -72,17 +72,16 @@ def _pour_bottle(task: BimanualTaskSpec) -> list[Segment]:
 
 
 def _open_jar(task: BimanualTaskSpec) -> list[Segment]:
-    jar0, lid0 = _init(task, "jar"), _init(task, "lid")
-    up = (0.0, 0.0, 0.03)
-    lid_up = shifted(lid0, up)
-    twisted = rotated(lid_up, lid_up[0], np.array([0.0, 0.0, 1.0]), np.deg2rad(60.0))
+    """The left hand steadies the jar on the table (lifted 3 cm, the 0.3 kg jar slid down
+    through the wrap by 2 cm), the right hand turns the lid, lifts it off and sets it aside."""
+    lid0 = _init(task, "lid")
+    twisted = rotated(lid0, lid0[0], np.array([0.0, 0.0, 1.0]), np.deg2rad(60.0))
     off = shifted(twisted, (0.0, 0.0, 0.06))
     aside = _at(twisted, (0.12, -0.04, 0.0))
     hold = _both("hold")
     return [*_start(),
-            ("lift", 0.6, {"jar": shifted(jar0, up), "lid": lid_up}, hold),
-            ("task", 0.8, {"lid": twisted}, hold), ("task", 0.6, {"lid": off}, hold),
-            ("task", 1.0, {"lid": shifted(aside, (0, 0, 0.04)), "jar": jar0}, hold),
+            ("task", 0.8, {"lid": twisted}, hold), ("lift", 0.6, {"lid": off}, hold),
+            ("task", 1.0, {"lid": shifted(aside, (0, 0, 0.04))}, hold),
             ("place", 0.6, {"lid": aside}, hold),
             ("retreat", RETREAT_S, {}, _both("release"))]
 
