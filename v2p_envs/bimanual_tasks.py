@@ -160,13 +160,13 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
     BimanualTaskSpec(
         "handover_bar", "HandoverBar", "Handing a bar over from the right hand to the left",
         (TaskObject("bar", "bar", "manipulated", (0.12, -0.06, 0.0)),),
-        (HandRole("right", "bar", "power", _unit(0.3, -0.3, 1.0), envelop=True,
-                  site=((0.07, 0.0, 0.02), (1.0, 0.0, 0.0), None)),
-         HandRole("left", "bar", "power", _unit(-0.3, -0.3, 1.0), envelop=True,
-                  site=((-0.07, 0.0, 0.02), (1.0, 0.0, 0.0), None))),
-        "The right hand grips the bar's right half from above, lifts it and brings it to the "
-        "middle; the left hand grips its left half, the right hand lets go and withdraws; the "
-        "left hand carries the bar to the left and sets it down.",
+        (HandRole("right", "bar", "power", _unit(1.0, -1.0, 0.0),
+                  site=((0.0, 0.0, 0.07), (0.0, 0.0, 1.0), None)),
+         HandRole("left", "bar", "power", _unit(-1.0, -1.0, 0.0),
+                  site=((0.0, 0.0, 0.19), (0.0, 0.0, 1.0), None))),
+        "The right hand wraps the standing bar's lower half, lifts it and brings it to the "
+        "middle; the left hand wraps its upper half, the right hand lets go and withdraws; the "
+        "left hand carries the bar to the left and stands it on the table.",
     ),
 )
 # fmt: on

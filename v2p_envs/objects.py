@@ -401,7 +401,7 @@ _BRISTLE = {"rgba": (0.15, 0.12, 0.1, 1.0), "friction": _fr(0.6)}
 # a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg, the toothbrush's rest (its head on the carton).
 # Bimanual tasks (v2p_envs.bimanual_tasks): a 0.5 l PET bottle 6.4 x 17 cm, a third full, ~0.2
 # kg; a glass jar 8 x 9 cm ~0.3 kg and its screw lid 8.4 x 1.6 cm ~30 g (a free body resting on
-# it); a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden bar 26 x 4 x 4 cm ~0.12 kg.
+# it); a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden bar 4 x 4 x 26 cm ~0.12 kg.
 # Sliding friction by material: wood/ceramic 0.5, glass/plastic/steel 0.4, peel 0.8, grips 0.6-0.7.
 # fmt: off
 _CATALOGUE: tuple[ObjectDef, ...] = (
@@ -467,8 +467,8 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
               (0.8, 0.2, 0.15, 1.0), "jar lid 8.4 x 1.6 cm", symmetry="axial_z"),
     ObjectDef("box", (_box((0.13, 0.06, 0.05), (0, 0, 0.05), 100),), 0.35, _fr(0.5),
               (0.78, 0.62, 0.42, 1.0), "packed cardboard box 26 x 12 x 10 cm"),
-    ObjectDef("bar", (_box((0.13, 0.02, 0.02), (0, 0, 0.02), 600),), 0.12, _fr(0.5),
-              (0.9, 0.55, 0.2, 1.0), "wooden bar 26 x 4 x 4 cm"),
+    ObjectDef("bar", (_box((0.02, 0.02, 0.13), (0, 0, 0.13), 600),), 0.12, _fr(0.5),
+              (0.9, 0.55, 0.2, 1.0), "wooden bar 4 x 4 x 26 cm standing on end"),
 )
 # fmt: on
 

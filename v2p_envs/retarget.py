@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .bimanual import BimanualDemo
 from .demo import HumanDemo, RobotDemo
 from .hands import HandModel, load_hand
 from .human import FINGERS, TIP_INDICES
@@ -489,6 +490,14 @@ def retarget(demo: HumanDemo | np.ndarray, hand: str | HandModel,
     """One-call form: ``retarget(human_demo, "xhand") -> RobotDemo``."""
     side = demo.side if isinstance(demo, HumanDemo) else "right"
     return Retargeter(hand, config, side=side)(demo, fps=fps)
+
+
+def retarget_bimanual(pair: BimanualDemo[HumanDemo], hand: str,
+                      config: RetargetConfig | None = None) -> BimanualDemo[RobotDemo]:
+    """Both hands of ``pair`` to the robot hand ``hand``: the right block to its right model,
+    the left block to the mirrored left model; the result shares the pair's objects."""
+    robots = [Retargeter(hand, config, side=s)(pair.hand(s)) for s in ("right", "left")]
+    return BimanualDemo(*robots)
 
 
 def _couplings(hand: HandModel) -> tuple[torch.Tensor, ...]:

@@ -177,15 +177,12 @@ def feasibility(gt: BimanualDemo[HumanDemo], squeeze_m: float = SQUEEZE_DEPTH_M,
                 config: Any = None) -> dict[str, Any]:
     """Retarget both hands of ``gt`` to Arti-MANO (contact tips squeezed ``squeeze_m``) and
     replay them together against ``gt``'s object paths; the replay summary plus tip errors."""
-    from ..retarget import Retargeter
+    from ..retarget import retarget_bimanual
     from ..sim.bimanual_replay import replay_bimanual
 
-    robots = {}
-    for side in ("right", "left"):
-        human = gt.hand(side)
-        robots[side] = Retargeter("arti_mano", side=side)(squeezed(human, squeeze_m))
-    pair = BimanualDemo(robots["right"], robots["left"])
+    target = BimanualDemo(*(squeezed(gt.hand(s), squeeze_m) for s in ("right", "left")))
+    pair = retarget_bimanual(target, "arti_mano")
     out = replay_bimanual(pair, config, object_reference=gt.object_pose).summary()
     out["retarget_tip_error_mean_mm"] = {
-        s: robots[s].quality["retarget"]["tip_error_mean_mm"] for s in robots}
+        s: pair.hand(s).quality["retarget"]["tip_error_mean_mm"] for s in ("right", "left")}
     return out

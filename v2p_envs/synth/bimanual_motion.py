@@ -98,11 +98,11 @@ def _lift_box(task: BimanualTaskSpec) -> list[Segment]:
 
 def _handover_bar(task: BimanualTaskSpec) -> list[Segment]:
     bar0 = _init(task, "bar")
-    middle = _at(bar0, (0.0, -0.02, 0.14))
+    middle = _at(bar0, (0.0, -0.02, 0.08))
     goal = _at(bar0, (-0.12, -0.06, 0.0))
     return [("approach", APPROACH_S, {}, ("approach", "far")),
             ("grasp", CLOSE_S, {}, ("close", "far")),
-            ("lift", 0.7, {"bar": shifted(bar0, (0, 0, 0.10))}, ("hold", "far")),
+            ("lift", 0.7, {"bar": shifted(bar0, (0, 0, 0.06))}, ("hold", "far")),
             ("task", 1.0, {"bar": middle}, ("hold", "far")),
             ("task", APPROACH_S, {}, ("hold", "approach")),
             ("task", CLOSE_S, {}, ("hold", "close")),
