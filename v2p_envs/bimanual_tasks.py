@@ -41,7 +41,8 @@ class HandRole:
     (:data:`~v2p_envs.tasks.GRASP_TYPES`); ``approach_dir`` (3,) unit, world frame at the grasp,
     from the object towards where the hand comes from; ``site`` an object-frame grasp site
     replacing the object's default (None: the default); ``contact_fingers`` (None: the grasp
-    type's); ``envelop`` / ``thumb_on_rim``: the power-grasp variants of the grasp synthesis."""
+    type's); ``envelop`` / ``thumb_on_rim`` / ``wrap``: the power-grasp variants of the grasp
+    synthesis (:func:`v2p_envs.synth.grasp.synthesize_grasp`)."""
 
     side: str
     object: str
@@ -51,6 +52,7 @@ class HandRole:
     contact_fingers: tuple[str, ...] | None = None
     envelop: bool = False
     thumb_on_rim: bool = False
+    wrap: bool = False
 
     def __post_init__(self) -> None:
         if self.side not in SIDES:
@@ -128,7 +130,7 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         "pour_bottle", "PourBottle", "Pouring from a bottle into a held cup",
         (TaskObject("bottle", "bottle", "manipulated", (0.14, -0.06, 0.0)),
          TaskObject("cup", "cup", "manipulated", (-0.12, -0.06, 0.0))),
-        (HandRole("right", "bottle", "power", _unit(1.0, -1.0, 0.0), envelop=True,
+        (HandRole("right", "bottle", "power", _unit(1.0, -1.0, 0.0), envelop=True, wrap=True,
                   site=((0.0, 0.0, 0.06), (0.0, 0.0, 1.0), (0,))),
          HandRole("left", "cup", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
                   thumb_on_rim=True)),
@@ -142,10 +144,10 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
          TaskObject("lid", "jar_lid", "manipulated", (-0.05, -0.04, 0.09))),
         (HandRole("right", "lid", "top", _unit(0.3, -0.3, 1.0)),
          HandRole("left", "jar", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
-                  site=((0.0, 0.0, 0.045), (0.0, 0.0, 1.0), None))),
+                  site=((0.0, 0.0, 0.035), (0.0, 0.0, 1.0), None))),
         "The left hand wraps the jar and holds it steady on the table; the right hand grips the "
-        "lid from above, turns it 60 degrees, lifts it off, carries it to the right and sets it "
-        "on the table; both let go.",
+        "lid from above, lifts it off, carries it to the right and sets it on the table; both "
+        "let go.",
     ),
     BimanualTaskSpec(
         "lift_box", "LiftBox", "Lifting a box with both hands",

@@ -70,7 +70,8 @@ def _grasp(spec: BimanualTaskSpec, side: str, world: np.ndarray, at: int,
     obj = spec.objects[k].object_name
     return synthesize_grasp(obj, role.grasp_type, rng, approach, world_from_object=tf,
                             contact_fingers=role.contact_fingers, envelop=role.envelop,
-                            thumb_on_rim=role.thumb_on_rim, obstacles=obstacles, site=site)
+                            thumb_on_rim=role.thumb_on_rim, wrap=role.wrap, obstacles=obstacles,
+                            site=site)
 
 
 def _hand_motion(path: BimanualPath, side: str, obj_world: np.ndarray, grasp: Any,

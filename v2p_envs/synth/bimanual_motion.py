@@ -73,14 +73,15 @@ def _pour_bottle(task: BimanualTaskSpec) -> list[Segment]:
 
 def _open_jar(task: BimanualTaskSpec) -> list[Segment]:
     """The left hand steadies the jar on the table (lifted 3 cm, the 0.3 kg jar slid down
-    through the wrap by 2 cm), the right hand turns the lid, lifts it off and sets it aside."""
+    through the wrap by 2 cm), the right hand lifts the lid off and sets it aside. (A 60 degree
+    turn of the lid first brought the right hand's fingers onto the left's and flipped the lid;
+    the lid is a free body without a thread, so a turn does nothing a lift does not.)"""
     lid0 = _init(task, "lid")
-    twisted = rotated(lid0, lid0[0], np.array([0.0, 0.0, 1.0]), np.deg2rad(60.0))
-    off = shifted(twisted, (0.0, 0.0, 0.06))
-    aside = _at(twisted, (0.12, -0.04, 0.0))
+    off = shifted(lid0, (0.0, 0.0, 0.06))
+    aside = _at(lid0, (0.12, -0.04, 0.0))
     hold = _both("hold")
     return [*_start(),
-            ("task", 0.8, {"lid": twisted}, hold), ("lift", 0.6, {"lid": off}, hold),
+            ("lift", 0.8, {"lid": off}, hold),
             ("task", 1.0, {"lid": shifted(aside, (0, 0, 0.04))}, hold),
             ("place", 0.6, {"lid": aside}, hold),
             ("retreat", RETREAT_S, {}, _both("release"))]
