@@ -17,8 +17,8 @@ ROOT = Path(__file__).resolve().parents[1] / "v2p_envs"
 # Layer of each top-level module / subpackage; the README's architecture section explains them.
 LAYERS: dict[str, int] = {
     # 0 model: data contracts and the things they describe
-    **dict.fromkeys(("paths", "io", "rotations", "objects", "tasks", "bimanual_tasks", "bimanual",
-                     "human", "mano_io",
+    **dict.fromkeys(("paths", "io", "rotations", "objects", "task_spec", "tasks",
+                     "bimanual_tasks", "bimanual", "human", "mano_io",
                      "_mjcf_mirror", "hands", "kinematics", "demo", "camera", "hand_geometry",
                      "hand_motion", "hand_mesh", "runs", "references", "arms", "arm_demo",
                      "arm_export"), 0),

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from v2p_envs.tasks import (
+from v2p_envs.task_spec import (
     GRASP_TYPES,
     SUCCESS_POS_M,
     SUCCESS_ROT_RAD,
