@@ -220,3 +220,18 @@ def test_two_hand_scene_and_replay_score_every_manipulated_object():
     assert not result.success
     assert summary["lid"]["first_failure_frame"] == 6
     assert summary["jar"]["first_failure_frame"] is None
+
+
+@pytest.mark.slow
+def test_lift_box_gt_is_mirrored_and_feasible_on_arti_mano(tmp_path):
+    from v2p_envs.synth.bimanual_gt import build_bimanual_gt, feasibility
+
+    gt = build_bimanual_gt("lift_box", np.random.default_rng(0))
+    at = np.flatnonzero(gt.right.contact.all(1))[0]  # both hands close together
+    assert gt.left.contact[at].all()
+    # the left hand mirrors the right on the box's two ends
+    assert gt.right.wrist_pos[at, 0] > 0.1 and gt.left.wrist_pos[at, 0] < -0.1
+    np.testing.assert_allclose(gt.left.wrist_pos[at, 0], -gt.right.wrist_pos[at, 0], atol=0.03)
+    back = load_bimanual(gt.save(tmp_path / "gt.npz"))
+    assert back.content_hash() == gt.content_hash()
+    assert feasibility(back)["success"]

@@ -130,7 +130,7 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         "pour_bottle", "PourBottle", "Pouring from a bottle into a held cup",
         (TaskObject("bottle", "bottle", "manipulated", (0.14, -0.06, 0.0)),
          TaskObject("cup", "cup", "manipulated", (-0.12, -0.06, 0.0))),
-        (HandRole("right", "bottle", "power", _unit(1.0, -1.0, 0.0), envelop=True, wrap=True,
+        (HandRole("right", "bottle", "power", _unit(1.0, -1.0, 0.0), envelop=True,
                   site=((0.0, 0.0, 0.06), (0.0, 0.0, 1.0), (0,))),
          HandRole("left", "cup", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
                   thumb_on_rim=True)),
@@ -142,7 +142,8 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         "open_jar", "OpenJar", "Taking the lid off a held jar",
         (TaskObject("jar", "jar", "manipulated", (-0.05, -0.04, 0.0)),
          TaskObject("lid", "jar_lid", "manipulated", (-0.05, -0.04, 0.09))),
-        (HandRole("right", "lid", "top", _unit(0.3, -0.3, 1.0)),
+        (HandRole("right", "lid", "top", _unit(0.3, -0.3, 1.0),
+                  contact_fingers=("thumb", "index", "middle", "ring")),
          HandRole("left", "jar", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
                   site=((0.0, 0.0, 0.035), (0.0, 0.0, 1.0), None))),
         "The left hand wraps the jar and holds it steady on the table; the right hand grips the "

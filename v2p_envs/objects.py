@@ -399,9 +399,9 @@ _BRISTLE = {"rgba": (0.15, 0.12, 0.1, 1.0), "friction": _fr(0.6)}
 # offcut 6 x 9 x 3.25 cm ~80 g under the butt; manual toothbrush 19 cm ~18 g; Shure
 # SM58-like microphone 162 mm, 298 g (datasheet); pine board with a nail as the hammering target;
 # a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg, the toothbrush's rest (its head on the carton).
-# Bimanual tasks (v2p_envs.bimanual_tasks): a 0.5 l PET bottle 6.4 x 17 cm, a third full, ~0.2
-# kg; a glass jar 8 x 9 cm ~0.3 kg and its screw lid 8.4 x 1.6 cm ~30 g (a free body resting on
-# it); a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden bar 4 x 4 x 26 cm ~0.12 kg.
+# Bimanual tasks (v2p_envs.bimanual_tasks): a 0.5 l PET bottle 6.4 x 17 cm a quarter full ~0.15
+# kg; a glass jar 8 x 9 cm ~0.3 kg and its lid 8.4 x 2.5 cm ~30 g (a free body resting on it);
+# a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden rod 3.5 x 26 cm ~0.1 kg.
 # Sliding friction by material: wood/ceramic 0.5, glass/plastic/steel 0.4, peel 0.8, grips 0.6-0.7.
 # fmt: off
 _CATALOGUE: tuple[ObjectDef, ...] = (
@@ -459,16 +459,17 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
               _fr(0.4), (0.9, 0.92, 0.95, 1.0), "toothpaste carton 16 x 4.5 x 3.5 cm"),
     ObjectDef("bottle", (_cyl(0.032, 0.065, (0, 0, 0.065), 1000),
                          _cyl(0.013, 0.022, (0, 0, 0.148), 1000)),
-              0.2, _fr(0.4), (0.3, 0.75, 0.55, 1.0), "0.5 l PET bottle 6.4 x 17 cm, a third full",
+              0.15, _fr(0.4), (0.3, 0.75, 0.55, 1.0), "0.5 l PET bottle 6.4 x 17 cm, a quarter full",
               symmetry="axial_z"),
     ObjectDef("jar", (_cyl(0.04, 0.045, (0, 0, 0.045), 2500),), 0.3, _fr(0.4),
               (0.85, 0.9, 0.88, 1.0), "glass jar 8 x 9 cm (filled: a solid)", symmetry="axial_z"),
-    ObjectDef("jar_lid", (_cyl(0.042, 0.008, (0, 0, 0.008), 1000),), 0.03, _fr(0.6),
-              (0.8, 0.2, 0.15, 1.0), "jar lid 8.4 x 1.6 cm", symmetry="axial_z"),
+    ObjectDef("jar_lid", (_cyl(0.042, 0.0125, (0, 0, 0.0125), 1000),), 0.03, _fr(0.6),
+              (0.8, 0.2, 0.15, 1.0), "jar lid 8.4 x 2.5 cm", symmetry="axial_z"),
     ObjectDef("box", (_box((0.13, 0.06, 0.05), (0, 0, 0.05), 100),), 0.35, _fr(0.5),
               (0.78, 0.62, 0.42, 1.0), "packed cardboard box 26 x 12 x 10 cm"),
-    ObjectDef("bar", (_box((0.02, 0.02, 0.13), (0, 0, 0.13), 600),), 0.12, _fr(0.5),
-              (0.9, 0.55, 0.2, 1.0), "wooden bar 4 x 4 x 26 cm standing on end"),
+    ObjectDef("bar", (_cyl(0.0175, 0.13, (0, 0, 0.13), 600),), 0.1, _fr(0.5),
+              (0.9, 0.55, 0.2, 1.0), "wooden rod 3.5 x 26 cm standing on end",
+              symmetry="axial_z"),
 )
 # fmt: on
 
