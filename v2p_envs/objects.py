@@ -459,7 +459,7 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
               _fr(0.4), (0.9, 0.92, 0.95, 1.0), "toothpaste carton 16 x 4.5 x 3.5 cm"),
     ObjectDef("bottle", (_cyl(0.032, 0.065, (0, 0, 0.065), 1000),
                          _cyl(0.013, 0.022, (0, 0, 0.148), 1000)),
-              0.15, _fr(0.4), (0.3, 0.75, 0.55, 1.0), "0.5 l PET bottle 6.4 x 17 cm, a quarter full",
+              0.15, _fr(0.4), (0.3, 0.75, 0.55, 1.0), "0.5 l PET bottle 6.4 x 17 cm, 1/4 full",
               symmetry="axial_z"),
     ObjectDef("jar", (_cyl(0.04, 0.045, (0, 0, 0.045), 2500),), 0.3, _fr(0.4),
               (0.85, 0.9, 0.88, 1.0), "glass jar 8 x 9 cm (filled: a solid)", symmetry="axial_z"),
