@@ -141,11 +141,11 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
     BimanualTaskSpec(
         "open_jar", "OpenJar", "Taking the lid off a held jar",
         (TaskObject("jar", "jar", "manipulated", (-0.05, -0.04, 0.0)),
-         TaskObject("lid", "jar_lid", "manipulated", (-0.05, -0.04, 0.09))),
+         TaskObject("lid", "jar_lid", "manipulated", (-0.05, -0.04, 0.12))),
         (HandRole("right", "lid", "top", _unit(0.3, -0.3, 1.0),
                   contact_fingers=("thumb", "index", "middle", "ring")),
          HandRole("left", "jar", "power", _unit(-1.0, -1.0, 0.0), envelop=True,
-                  site=((0.0, 0.0, 0.035), (0.0, 0.0, 1.0), None))),
+                  site=((0.0, 0.0, 0.04), (0.0, 0.0, 1.0), None))),
         "The left hand wraps the jar and holds it steady on the table; the right hand grips the "
         "lid from above, lifts it off, carries it to the right and sets it on the table; both "
         "let go.",

@@ -400,7 +400,7 @@ _BRISTLE = {"rgba": (0.15, 0.12, 0.1, 1.0), "friction": _fr(0.6)}
 # SM58-like microphone 162 mm, 298 g (datasheet); pine board with a nail as the hammering target;
 # a toothpaste carton 16 x 4.5 x 3.5 cm ~0.13 kg, the toothbrush's rest (its head on the carton).
 # Bimanual tasks (v2p_envs.bimanual_tasks): a 0.5 l PET bottle 6.4 x 17 cm a quarter full ~0.15
-# kg; a glass jar 8 x 9 cm ~0.3 kg and its lid 8.4 x 2.5 cm ~30 g (a free body resting on it);
+# kg; a glass jar 8 x 12 cm ~0.3 kg and its lid 8.4 x 2.5 cm ~30 g (a free body resting on it);
 # a packed cardboard box 26 x 12 x 10 cm ~0.35 kg; a wooden rod 3.5 x 26 cm ~0.1 kg.
 # Sliding friction by material: wood/ceramic 0.5, glass/plastic/steel 0.4, peel 0.8, grips 0.6-0.7.
 # fmt: off
@@ -461,8 +461,8 @@ _CATALOGUE: tuple[ObjectDef, ...] = (
                          _cyl(0.013, 0.022, (0, 0, 0.148), 1000)),
               0.15, _fr(0.4), (0.3, 0.75, 0.55, 1.0), "0.5 l PET bottle 6.4 x 17 cm, 1/4 full",
               symmetry="axial_z"),
-    ObjectDef("jar", (_cyl(0.04, 0.045, (0, 0, 0.045), 2500),), 0.3, _fr(0.4),
-              (0.85, 0.9, 0.88, 1.0), "glass jar 8 x 9 cm (filled: a solid)", symmetry="axial_z"),
+    ObjectDef("jar", (_cyl(0.04, 0.06, (0, 0, 0.06), 2500),), 0.3, _fr(0.4),
+              (0.85, 0.9, 0.88, 1.0), "glass jar 8 x 12 cm (filled: a solid)", symmetry="axial_z"),
     ObjectDef("jar_lid", (_cyl(0.042, 0.0125, (0, 0, 0.0125), 1000),), 0.03, _fr(0.6),
               (0.8, 0.2, 0.15, 1.0), "jar lid 8.4 x 2.5 cm", symmetry="axial_z"),
     ObjectDef("box", (_box((0.13, 0.06, 0.05), (0, 0, 0.05), 100),), 0.35, _fr(0.5),
