@@ -23,7 +23,7 @@ def _human(side: str, n: int = 6, task: str = "open_jar", seed: int = 0) -> Huma
     rng = np.random.default_rng(seed)
     pose = np.zeros((n, 2, 7))
     pose[..., 3] = 1.0
-    pose[..., :3] = [[-0.05, -0.04, 0.0], [-0.05, -0.04, 0.09]]
+    pose[..., :3] = [[-0.05, -0.04, 0.0], [-0.05, -0.04, 0.12]]  # the lid on the jar
     return HumanDemo(task=f"{task}/{side}" if task else "", fps=30.0,
                      wrist_pos=rng.normal(size=(n, 3)), wrist_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
                      keypoints=rng.normal(size=(n, 21, 3)), hand_pose=np.zeros((n, 15, 3)),
