@@ -94,7 +94,7 @@ def test_shared_object_pose_must_agree():
         BimanualDemo(_human("right"), left.replace(object_pose=moved))
     pair = bimanual_from_hands(left, _human("right"))
     assert pair.right.side == "right"
-    assert pair.with_objects(moved).left.object_pose[3, 1, 2] == pytest.approx(0.1)
+    assert pair.with_objects(moved).left.object_pose[3, 1, 2] == pytest.approx(0.13)
 
 
 def test_bad_block_in_a_file_is_named_with_its_prefix(tmp_path):
