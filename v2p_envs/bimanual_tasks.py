@@ -42,7 +42,8 @@ class HandRole:
     from the object towards where the hand comes from; ``site`` an object-frame grasp site
     replacing the object's default (None: the default); ``contact_fingers`` (None: the grasp
     type's); ``envelop`` / ``thumb_on_rim`` / ``wrap``: the power-grasp variants of the grasp
-    synthesis (:func:`v2p_envs.synth.grasp.synthesize_grasp`)."""
+    synthesis (:func:`v2p_envs.synth.grasp.synthesize_grasp`); ``release_lag``: the fraction of
+    the finger opening after which the wrist starts backing off (``task_motion.RELEASE_LAG``)."""
 
     side: str
     object: str
@@ -53,6 +54,7 @@ class HandRole:
     envelop: bool = False
     thumb_on_rim: bool = False
     wrap: bool = False
+    release_lag: float = 0.3
 
     def __post_init__(self) -> None:
         if self.side not in SIDES:
@@ -163,9 +165,11 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
     BimanualTaskSpec(
         "handover_bar", "HandoverBar", "Handing a bar over from the right hand to the left",
         (TaskObject("bar", "bar", "manipulated", (0.12, -0.06, 0.0)),),
-        (HandRole("right", "bar", "power", _unit(1.0, -1.0, 0.0),
+        # release lag 0.6: with 0.3 the right hand's fingers, still round the rod as its wrist
+        # backed off, dragged the rod 1.7 cm out of the left hand's grip
+        (HandRole("right", "bar", "power", _unit(1.0, -1.0, 0.0), release_lag=0.6,
                   site=((0.0, 0.0, 0.07), (0.0, 0.0, 1.0), None)),
-         HandRole("left", "bar", "power", _unit(-1.0, -1.0, 0.0),
+         HandRole("left", "bar", "power", _unit(-1.0, -1.0, 0.0), release_lag=0.6,
                   site=((0.0, 0.0, 0.19), (0.0, 0.0, 1.0), None))),
         "The right hand wraps the standing bar's lower half, lifts it and brings it to the "
         "middle; the left hand wraps its upper half, the right hand lets go and withdraws; the "

@@ -75,7 +75,7 @@ def _grasp(spec: BimanualTaskSpec, side: str, world: np.ndarray, at: int,
 
 
 def _hand_motion(path: BimanualPath, side: str, obj_world: np.ndarray, grasp: Any,
-                 far_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 far_m: float, release_lag: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Wrist (T, 4, 4), MANO pose (T, 15, 3) and contact (T, 5) of one (right-modelled) hand
     whose object moves along ``obj_world`` (T, 4, 4)."""
     from ..hand_geometry import hinges_to_pose
@@ -124,7 +124,7 @@ def _hand_motion(path: BimanualPath, side: str, obj_world: np.ndarray, grasp: An
         first = tau <= 0.5
         progress = 1.0 - 2.0 * tau[first]
         s_f = min_jerk(progress)
-        lag = 1.0 - WRIST_LEAD
+        lag = release_lag
         rel[run[first]] = _blend(p_rel, g_rel, min_jerk(np.clip(progress / (1.0 - lag), 0, 1)))
         q = closure_path(grasp, rel[run[first]], q_pre + s_f[:, None] * (q_grasp - q_pre), s_f,
                          before=q_grasp, after=q_pre)
@@ -154,7 +154,8 @@ def build_bimanual_gt(task: str, rng: np.random.Generator,
         at = _segments(path.state[side], "close")[0][0]
         start = time.perf_counter()
         grasp = _grasp(spec, side, world, at, rng)
-        wrist, theta, contact = _hand_motion(path, side, world[:, k], grasp, cfg.far_distance_m)
+        wrist, theta, contact = _hand_motion(path, side, world[:, k], grasp, cfg.far_distance_m,
+                                             spec.role(side).release_lag)
         if side == "left":
             wrist, theta = _M @ wrist @ _M, mirror_hand_pose(theta)
         keypoints = HumanHand(side, use_env=False).forward(theta, wrist_rot=wrist[:, :3, :3],
