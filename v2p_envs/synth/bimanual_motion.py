@@ -80,10 +80,13 @@ def _open_jar(task: BimanualTaskSpec) -> list[Segment]:
     off = shifted(lid0, (0.0, 0.0, 0.06))
     aside = _at(lid0, (0.12, -0.04, 0.0))
     hold = _both("hold")
+    # aside at the lifted height, then down: a straight diagonal swept the lid and the right
+    # hand's fingers through the jar's rim and tipped the jar over
     return [*_start(),
             ("lift", 0.8, {"lid": off}, hold),
-            ("task", 1.0, {"lid": shifted(aside, (0, 0, 0.04))}, hold),
-            ("place", 0.6, {"lid": aside}, hold),
+            ("task", 1.0, {"lid": _at(aside, tuple(aside[0][:2]) + (off[0][2],))}, hold),
+            ("place", 1.0, {"lid": shifted(aside, (0, 0, 0.02))}, hold),
+            ("place", 0.5, {"lid": aside}, hold),
             ("retreat", RETREAT_S, {}, _both("release"))]
 
 
