@@ -165,9 +165,9 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
     BimanualTaskSpec(
         "handover_bar", "HandoverBar", "Handing a bar over from the right hand to the left",
         (TaskObject("bar", "bar", "manipulated", (0.12, -0.06, 0.0)),),
-        # release lag 0.6: with 0.3 the right hand's fingers, still round the rod as its wrist
-        # backed off, dragged the rod 1.7 cm out of the left hand's grip
-        (HandRole("right", "bar", "power", _unit(1.0, -1.0, 0.0), release_lag=0.6,
+        # release lag 0.8: with 0.3 or 0.6 the right hand's fingers, still round the rod as its
+        # wrist backed off, dragged the rod 1.7-2.1 cm out of the left hand's grip
+        (HandRole("right", "bar", "power", _unit(1.0, -1.0, 0.0), release_lag=0.8,
                   site=((0.0, 0.0, 0.07), (0.0, 0.0, 1.0), None)),
          HandRole("left", "bar", "power", _unit(-1.0, -1.0, 0.0), release_lag=0.6,
                   site=((0.0, 0.0, 0.19), (0.0, 0.0, 1.0), None))),

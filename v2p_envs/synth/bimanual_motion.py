@@ -26,6 +26,9 @@ HAND_STATES = ("far", "approach", "close", "hold", "release", "away")
 Segment = tuple[str, float, dict[str, Pose], tuple[str, str]]  # hands: (right, left)
 CLOSE_S = GRASP_S + SQUEEZE_S
 POUR_TILT_RAD = np.deg2rad(70.0)
+# The right hand's release in the hand-over, slower than a retreat: in 0.8 s its opening fingers
+# pulled the rod 1.7-2.1 cm out of the left hand's grip.
+HANDOVER_RELEASE_S = 1.4
 
 
 def _init(task: BimanualTaskSpec, name: str) -> Pose:
@@ -110,9 +113,9 @@ def _handover_bar(task: BimanualTaskSpec) -> list[Segment]:
             ("task", 1.0, {"bar": middle}, ("hold", "far")),
             ("task", APPROACH_S, {}, ("hold", "approach")),
             ("task", CLOSE_S, {}, ("hold", "close")),
-            ("task", RETREAT_S, {}, ("release", "hold")),
+            ("task", HANDOVER_RELEASE_S, {}, ("release", "hold")),
             ("task", 1.0, {"bar": shifted(goal, (0, 0, 0.03))}, ("away", "hold")),
-            ("place", 0.5, {"bar": goal}, ("away", "hold")),
+            ("place", 0.8, {"bar": goal}, ("away", "hold")),
             ("retreat", RETREAT_S, {}, ("away", "release"))]
 
 
