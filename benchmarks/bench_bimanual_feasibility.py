@@ -3,7 +3,8 @@ Arti-MANO and replay them together (2 cm / 30 degrees on every manipulated objec
 
 Run: ``python benchmarks/bench_bimanual_feasibility.py [--task lift_box ...] [--seed 0]``.
 Prints a table; writes ``--out`` (default out/bench/bimanual_feasibility.json) atomically and,
-with ``--save DIR``, each GT pair as ``DIR/<task>/human_gt_bimanual.npz``.
+with ``--save DIR`` (e.g. ``trajectories``), each GT pair as ``DIR/<task>/human_gt.npz``
+(``v2p.bimanual_human/1``) with a ``manifest.json`` (seed, frames, grasps, feasibility).
 """
 
 from __future__ import annotations
@@ -43,7 +44,13 @@ def main(argv: list[str] | None = None) -> int:
                    "replay_s": round(time.perf_counter() - start - synth_s, 1)}
         rows[task] = result
         if args.save:
-            gt.save(Path(args.save) / task / "human_gt_bimanual.npz")
+            folder = Path(args.save) / task
+            gt.save(folder / "human_gt.npz")
+            write_json(folder / "manifest.json", {
+                "task": task, "seed": args.seed, "fps": gt.fps, "n_frames": gt.n_frames,
+                "schema": gt.schema, "files": {"human_gt": "human_gt.npz"},
+                "grasp": {s: gt.hand(s).history[0] for s in ("right", "left")},
+                "replay_gt_arti_mano": result})
         for name, r in result.items():
             if isinstance(r, dict) and "max_pos_error_m" in r:
                 print(f"| {task} | {gt.n_frames} | {name} | {1000 * r['max_pos_error_m']:.1f} | "
