@@ -168,9 +168,9 @@ _TASKS: tuple[BimanualTaskSpec, ...] = (
         # release lag 0.8: with 0.3 or 0.6 the right hand's fingers, still round the rod as its
         # wrist backed off, dragged the rod 1.7-2.1 cm out of the left hand's grip
         (HandRole("right", "bar", "power", _unit(1.0, -1.0, 0.0), release_lag=0.8,
-                  site=((0.0, 0.0, 0.07), (0.0, 0.0, 1.0), None)),
+                  site=((0.0, 0.0, 0.06), (0.0, 0.0, 1.0), None)),
          HandRole("left", "bar", "power", _unit(-1.0, -1.0, 0.0), release_lag=0.6,
-                  site=((0.0, 0.0, 0.19), (0.0, 0.0, 1.0), None))),
+                  site=((0.0, 0.0, 0.20), (0.0, 0.0, 1.0), None))),
         "The right hand wraps the standing bar's lower half, lifts it and brings it to the "
         "middle; the left hand wraps its upper half, the right hand lets go and withdraws; the "
         "left hand carries the bar to the left and stands it on the table.",
