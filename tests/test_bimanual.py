@@ -226,7 +226,8 @@ def test_two_hand_scene_and_replay_score_every_manipulated_object():
 def test_lift_box_gt_is_mirrored_and_feasible_on_arti_mano(tmp_path):
     from v2p_envs.synth.bimanual_gt import build_bimanual_gt, feasibility
 
-    gt = build_bimanual_gt("lift_box", np.random.default_rng(0))
+    # the benchmark's --seed 1 draw (docs/bimanual.md: feasibility depends on the grasp draw)
+    gt = build_bimanual_gt("lift_box", np.random.default_rng([1, 2]))
     at = np.flatnonzero(gt.right.contact.all(1))[0]  # both hands close together
     assert gt.left.contact[at].all()
     # the left hand mirrors the right on the box's two ends
