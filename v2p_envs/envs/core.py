@@ -115,14 +115,19 @@ class TrackingCore:
     """``n`` copies of one tracking scene; see the module docstring."""
 
     def __init__(self, hand: object, references: list[RobotDemo], task: object | None,
-                 n: int = 1, config: CoreConfig | None = None) -> None:
+                 n: int = 1, config: CoreConfig | None = None,
+                 scene_type: type[TrackingScene] = TrackingScene,
+                 scene_kwargs: dict[str, Any] | None = None) -> None:
+        """``scene_type`` / ``scene_kwargs``: the scene class and its extra arguments (an
+        arm-mounted hand's :class:`~v2p_envs.sim.arm_tracking_scene.ArmTrackingScene`)."""
         self.cfg = config or CoreConfig()
         self.n = int(n)
         if self.n < 1:
             raise ValueError(f"need at least one environment copy, got n={n}")
         if task is None and self.cfg.residual:
             raise ValueError("the residual stage tracks an object: give a task")
-        scene = TrackingScene(hand, references, task, self.cfg.tracking_scene())
+        scene = scene_type(hand, references, task, self.cfg.tracking_scene(),
+                           **(scene_kwargs or {}))
         self.scene = scene
         self.hand, self.task, self.prefix = scene.hand, scene.task, scene.prefix
         self.model, self.ids, self.bank = scene.model, scene.ids, scene.bank
@@ -158,7 +163,9 @@ class TrackingCore:
         self.last_action = np.zeros((self.n, self.model.nu))
         self._setup_assist()
         self.observation = Observation(self.bank, hand, task, self.object_def,
-                                       self.cfg.lookahead, self.n, self.cfg.obs_limit)
+                                       self.cfg.lookahead, self.n, self.cfg.obs_limit,
+                                       n_arm=0 if self.ids.wrist_vel_adr is None
+                                       else self.ids.n_base)
         self.shape, self.obs_blocks = self.observation.shape, self.observation.blocks
 
     def _setup_task(self) -> None:
@@ -166,7 +173,11 @@ class TrackingCore:
         every reference frame, the reward table as arrays, the termination thresholds and the
         fused error maps."""
         hand, task, rcfg = self.hand, self.task, self.cfg.reward
-        gather = [self.ids.dadr]
+        ids = self.ids
+        # the six wrist velocity slots: the floating wrist's dofs, or placeholders that
+        # state() overwrites from the wrist's velocity sensors (an arm)
+        base = ids.dadr[:6] if ids.wrist_vel_adr is None else np.zeros(6, dtype=int)
+        gather = [base, ids.dadr[ids.n_base:]]
         if task is not None:
             gather.append(self.ids.obj_dadr + np.arange(6))
         self._vel_gather = np.concatenate(gather).astype(int)
@@ -231,6 +242,16 @@ class TrackingCore:
         torque = np.einsum("nij,nj->ni", axes, inertia * accel)
         self._xfrc[:, :3] = (w * mass)[:, None] * force
         self._xfrc[:, 3:] = w[:, None] * torque
+
+    @property
+    def action_groups(self) -> dict[str, slice]:
+        """Actuator groups of the action (the residual scale's keys): the floating wrist's
+        position and rotation then the fingers, or the arm's joints then the fingers."""
+        nb = self.ids.n_base
+        if self.ids.wrist_vel_adr is None:
+            return {"wrist_pos": slice(0, 3), "wrist_rot": slice(3, 6),
+                    "fingers": slice(6, self.model.nu)}
+        return {"arm": slice(0, nb), "fingers": slice(nb, self.model.nu)}
 
     @property
     def obs_dim(self) -> int:
@@ -441,9 +462,15 @@ class TrackingCore:
         # one gather gives every velocity slot; the hinge rates and the object's local angular
         # velocity are then turned into world angular velocities in place
         vel = self.qvel[:, self._vel_gather]
-        vel[:, 3:6] = np.einsum("nij,ni->nj", self.xaxis[:, ids.hinge_jnt], vel[:, 3:6])
+        if ids.wrist_vel_adr is None:
+            vel[:, 3:6] = np.einsum("nij,ni->nj", self.xaxis[:, ids.hinge_jnt], vel[:, 3:6])
+        else:
+            vel[:, 0:6] = self.sensordata[:, ids.wrist_vel_adr]
         s = {"points": self.site_xpos[:, ids.point_sites], "vel": vel, "rots": rots,
-             "joint_pos": self.qpos[:, ids.qadr[6:]]}
+             "joint_pos": self.qpos[:, ids.qadr[ids.n_base:]]}
+        if ids.wrist_vel_adr is not None:  # an arm: its joints, for the observation
+            s["arm_pos"] = self.qpos[:, ids.qadr[:ids.n_base]]
+            s["arm_vel"] = self.qvel[:, ids.dadr[:ids.n_base]]
         if self.task is not None:
             vel[:, -3:] = np.einsum("nij,nj->ni", rots[:, 1], vel[:, -3:])
             force = self.sensordata[:, ids.force_adr]

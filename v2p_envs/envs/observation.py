@@ -9,7 +9,9 @@ to the current state: ``ref_wrist_pos`` (world delta), ``ref_wrist_rot6`` (R_wri
 observation. With a task: ``object_pos_rel`` (object minus wrist), ``object_rot6``,
 ``object_linvel``, ``object_angvel``, ``tip_force`` (N, net contact force of each fingertip link
 on the object), ``shape`` (basis-point-set distances, m) and per lookahead ``ref_object_pos`` /
-``ref_object_rot6``. Every entry is clipped to +-``obs_limit`` and NaN becomes 0 (a diverged
+``ref_object_rot6``. An arm-mounted hand (``n_arm`` arm joints) appends ``arm_joint_pos``,
+``arm_joint_vel`` and per lookahead ``ref_arm_joint_pos`` (joint deltas): its actions are arm
+joint targets. Every entry is clipped to +-``obs_limit`` and NaN becomes 0 (a diverged
 copy, terminated on that step, is the only source of such values).
 """
 
@@ -38,8 +40,9 @@ class Observation:
 
     def __init__(self, bank: ReferenceBank, hand: object, task: object | None,
                  object_def: object | None, lookahead: tuple[int, ...], n: int,
-                 obs_limit: float) -> None:
+                 obs_limit: float, n_arm: int = 0) -> None:
         self.bank, self.task, self.n, self.limit = bank, task, n, float(obs_limit)
+        self.n_arm = int(n_arm)
         self.shape = shape_encoding(object_def) if object_def is not None else None
         self._shape_rows = None if self.shape is None else np.tile(self.shape, (n, 1))
         self._lookahead = np.array(lookahead)[None]
@@ -60,6 +63,9 @@ class Observation:
             blocks += [("object_pos_rel", 3), ("object_rot6", 6), ("object_linvel", 3),
                        ("object_angvel", 3), ("tip_force", nt), ("shape", SHAPE_POINTS),
                        ("ref_object_pos", 3 * k), ("ref_object_rot6", 6 * k)]
+        if self.n_arm:
+            blocks += [("arm_joint_pos", self.n_arm), ("arm_joint_vel", self.n_arm),
+                       ("ref_arm_joint_pos", self.n_arm * k)]
         self.blocks = blocks
         self.dim = sum(size for _, size in blocks)
 
@@ -91,5 +97,9 @@ class Observation:
                 ref_pts[:, :, -1].reshape(n, -1),
                 rel[:, :, 1].reshape(n, -1),
             ]
+        if self.n_arm:
+            arm = s["arm_pos"]
+            parts += [arm, s["arm_vel"],
+                      (b.qpos[ahead, :self.n_arm] - arm[:, None]).reshape(n, -1)]
         obs = np.minimum(np.maximum(np.concatenate(parts, axis=1), -self.limit), self.limit)
         return np.nan_to_num(obs, nan=0.0).astype(np.float32)

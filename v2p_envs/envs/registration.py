@@ -1,7 +1,9 @@
 """Environment ids, registered lazily from one table (no scene is built until ``make``).
 
 ``V2P/<Task>-<Hand>-v0``: residual stage of one task (hand + object tracking), residual actions
-on the reference replay by default. ``V2P/Imitate-<Hand>-v0``: base-imitator stage, hand-only,
+on the reference replay by default. ``V2P/<Task>-UR5e-XHand-v0``: the residual stage with
+the hand on a UR5e arm (``arm``, ``adapter``, ``arm_reference`` kwargs; see
+:class:`~v2p_envs.envs.TrackingEnv`). ``V2P/Imitate-<Hand>-v0``: base-imitator stage, hand-only,
 all task references of the hand plus ``natural_motions`` (default 16) natural hand motions,
 absolute actions. ``gymnasium.make`` kwargs pass through:
 ``reference`` (variant name, .npz path or RobotDemo), ``action_mode`` ("absolute" /
@@ -23,6 +25,9 @@ TASK_ENV_NAMES = {"stack_blocks": "StackBlocks", "pour_cup": "PourCup",
                   "place_orange": "PlaceOrange", "pour_mug": "PourMug", "use_brush": "UseBrush",
                   "hammer": "Hammer", "use_toothbrush": "UseToothbrush",
                   "hold_microphone": "HoldMicrophone"}
+# Arm-mounted hands: arm key -> (env name, the hands its metadata has adapters for). A copy of
+# arms/<arm>/arm.yaml's ``env_name`` (registering must not read files); a test checks it.
+ARM_ENV_NAMES = {"ur5e": ("UR5e", ("xhand",))}
 ACTION_MODES = ("absolute", "residual")
 # The imitator ids track the eight task references plus this many natural hand motions
 # (v2p_envs.pipeline.natural_references): the paper's task data "augmented with a synthesized
@@ -31,7 +36,8 @@ NATURAL_MOTIONS = 16
 
 
 def env_table() -> dict[str, dict[str, Any]]:
-    """Every registered id -> its default kwargs (8 tasks x 5 hands + 5 imitator ids)."""
+    """Every registered id -> its default kwargs (8 tasks x 5 hands + 5 imitator ids, then
+    8 tasks x the arm-mounted hands: ``V2P/<Task>-UR5e-XHand-v0``)."""
     table = {}
     for hand, hand_name in HAND_ENV_NAMES.items():
         for task, task_name in TASK_ENV_NAMES.items():
@@ -40,6 +46,12 @@ def env_table() -> dict[str, dict[str, Any]]:
         table[f"V2P/Imitate-{hand_name}-v0"] = {"task": None, "hand": hand, "stage": "imitator",
                                                "action_mode": "absolute",
                                                "natural_motions": NATURAL_MOTIONS}
+    for arm, (arm_name, hands) in ARM_ENV_NAMES.items():
+        for hand in hands:
+            for task, task_name in TASK_ENV_NAMES.items():
+                table[f"V2P/{task_name}-{arm_name}-{HAND_ENV_NAMES[hand]}-v0"] = {
+                    "task": task, "hand": hand, "stage": "residual", "action_mode": "residual",
+                    "arm": arm}
     return table
 
 

@@ -22,6 +22,14 @@ prefix (``hand_obs_dim``), the imitator's whole observation. The residual stage 
 ``tip_force`` (N, net contact force of each fingertip link on the object), ``shape`` (32-point
 basis-point-set distances, m) and per lookahead ``ref_object_pos`` / ``ref_object_rot6``.
 
+Arm-mounted hand (``arm="ur5e"``, ids ``V2P/<Task>-UR5e-<Hand>-v0``): the same task, reference
+targets, reward and termination; the robot is the arm carrying the hand
+(:class:`~v2p_envs.sim.arm_tracking_scene.ArmTrackingScene`): the action's first entries are
+the arm's joint targets over its joint ranges instead of the wrist's six, reset states and the
+zero-residual base come from the arm-hand reference (``arm_reference``, ``adapter``), and the
+observation appends the arm's joints (``arm_joint_pos``, ``arm_joint_vel``,
+``ref_arm_joint_pos``).
+
 Reward: :mod:`v2p_envs.envs.rewards` (``info["reward/<term>"]`` for every term; their sum is the
 reward). Termination: :mod:`v2p_envs.envs.termination`; ``truncated`` at the end of the
 reference; ``info["success"]`` (and SB3's ``info["is_success"]``) on the last step of an episode.
@@ -49,7 +57,11 @@ STAGES = ("imitator", "residual")
 
 def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
               config: CoreConfig | None, overrides: dict[str, Any],
-              natural_motions: int = 0) -> TrackingCore:
+              natural_motions: int = 0, arm: str | None = None, adapter: str | None = None,
+              arm_reference: Any = None) -> TrackingCore:
+    """The core of one env id. ``arm`` (e.g. ``"ur5e"``): the hand on that arm (``adapter``
+    from its metadata), following the arm-hand reference ``arm_reference``
+    (:func:`~v2p_envs.envs.arm_loading.resolve_arm_reference`; None: solved by the IK)."""
     from dataclasses import fields, replace
 
     if stage not in STAGES:
@@ -72,7 +84,22 @@ def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
         from ..pipeline import natural_references
 
         refs += natural_references(hand_model.name, natural_motions)
-    return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n, config=cfg)
+    if arm is None:
+        if adapter is not None or arm_reference is not None:
+            raise ValueError("adapter / arm_reference: only with an arm (arm='ur5e')")
+        return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n,
+                            config=cfg)
+    if not residual:
+        raise ValueError("arm: the arm-mounted environments are residual-stage (task) ones")
+    from ..arms import load_arm_hand
+    from ..sim.arm_tracking_scene import ArmTrackingScene
+    from .arm_loading import resolve_arm_reference
+
+    arm_hand = load_arm_hand(arm, hand_model, hand_model.side, adapter)
+    arm_demos = [resolve_arm_reference(r, arm_hand, arm_reference) for r in refs]
+    return TrackingCore(hand_model, refs, get_task(task), n=n, config=cfg,
+                        scene_type=ArmTrackingScene,
+                        scene_kwargs={"arm_hand": arm_hand, "arm_demos": arm_demos})
 
 
 def perturbation_option(value: Any) -> Any:
@@ -123,10 +150,12 @@ class TrackingEnv(gym.Env):
                  render_mode: str | None = None,
                  render_size: tuple[int, int] = (320, 240), camera: str = "front",
                  config: CoreConfig | None = None, natural_motions: int = 0,
-                 **options: Any) -> None:
+                 arm: str | None = None, adapter: str | None = None,
+                 arm_reference: Any = None, **options: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r} unsupported; use 'rgb_array' or None")
-        self.core = make_core(task, hand, stage, reference, 1, config, options, natural_motions)
+        self.core = make_core(task, hand, stage, reference, 1, config, options, natural_motions,
+                              arm, adapter, arm_reference)
         self.stage, self.eval_mode = stage, bool(eval_mode)
         self.render_mode, self.render_size, self.camera = render_mode, render_size, camera
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}

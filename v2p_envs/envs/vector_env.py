@@ -37,17 +37,19 @@ class TrackingVectorEnv(VectorEnv):
                  action_mode: str = "absolute", base: Any = "reference",
                  residual_scale: float | Mapping[str, float] = 0.1,
                  config: CoreConfig | None = None, natural_motions: int = 0,
-                 **options: Any) -> None:
+                 arm: str | None = None, adapter: str | None = None,
+                 arm_reference: Any = None, **options: Any) -> None:
         if action_mode not in ("absolute", "residual"):
             raise ValueError(f"unknown action_mode {action_mode!r}")
         self.core = make_core(task, hand, stage, reference, num_envs, config, options,
-                              natural_motions)
+                              natural_motions, arm, adapter, arm_reference)
         self.num_envs = int(num_envs)
         self.eval_mode = bool(eval_mode)
         self.residual = action_mode == "residual"
         from .wrappers import residual_scale_vector
 
-        self.scale = residual_scale_vector(residual_scale, self.core.model.nu)
+        self.scale = residual_scale_vector(residual_scale, self.core.model.nu,
+                                           self.core.action_groups)
         self.base = None if (isinstance(base, str) and base == "reference") else base
         if self.residual and self.base is not None and not callable(self.base):
             from .wrappers import SB3Base

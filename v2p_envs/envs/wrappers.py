@@ -1,7 +1,8 @@
 """Residual actions: ``a = clip(a_base + scale * a_res, -1, 1)`` on a tracking environment.
 
 ``scale`` is one number for every actuator or, per actuator group, a mapping with the keys
-``wrist_pos``, ``wrist_rot`` and ``fingers`` (:func:`residual_scale_vector`): the wrist's
+``wrist_pos``, ``wrist_rot`` and ``fingers`` (an arm-mounted hand: ``arm`` and ``fingers``;
+:func:`residual_scale_vector`): the wrist's
 action spans a 1.4 m box and 8 rad, a finger's its joint range, so one number cannot give the
 wrist centimetres and the fingers a grip at once.
 
@@ -26,17 +27,23 @@ import numpy as np
 RESIDUAL_GROUPS = ("wrist_pos", "wrist_rot", "fingers")
 
 
-def residual_scale_vector(scale: float | Mapping[str, float], nu: int) -> np.ndarray:
-    """(nu,) per-actuator residual scale from one number or a ``{group: scale}`` mapping
-    (actuators: wrist x, y, z, the three wrist hinges, then the fingers)."""
+def residual_scale_vector(scale: float | Mapping[str, float], nu: int,
+                          groups: Mapping[str, slice] | None = None) -> np.ndarray:
+    """(nu,) per-actuator residual scale from one number or a ``{group: scale}`` mapping.
+    ``groups``: the env's actuator groups (``core.action_groups``; default the floating
+    wrist's: wrist x, y, z, the three wrist hinges, then the fingers; an arm env has ``arm``
+    and ``fingers``)."""
+    if groups is None:
+        groups = {"wrist_pos": slice(0, 3), "wrist_rot": slice(3, 6), "fingers": slice(6, nu)}
     if isinstance(scale, Mapping):
-        unknown = sorted(set(scale) - set(RESIDUAL_GROUPS))
-        missing = sorted(set(RESIDUAL_GROUPS) - set(scale))
+        unknown = sorted(set(scale) - set(groups))
+        missing = sorted(set(groups) - set(scale))
         if unknown or missing:
-            raise ValueError(f"residual scale: expected the keys {list(RESIDUAL_GROUPS)}, got "
+            raise ValueError(f"residual scale: expected the keys {list(groups)}, got "
                              f"{sorted(scale)}")
-        out = np.full(nu, float(scale["fingers"]))
-        out[:3], out[3:6] = float(scale["wrist_pos"]), float(scale["wrist_rot"])
+        out = np.empty(nu)
+        for name, span in groups.items():
+            out[span] = float(scale[name])
     else:
         out = np.full(nu, float(scale))
     if not (np.isfinite(out).all() and (out > 0).all()):
@@ -82,7 +89,9 @@ class ResidualAction(gym.Wrapper):
     def __init__(self, env: gym.Env, base: str | os.PathLike | Callable[[np.ndarray], Any] =
                  "reference", scale: float | Mapping[str, float] = 0.1) -> None:
         super().__init__(env)
-        self.scale = residual_scale_vector(scale, env.action_space.shape[0])
+        self.scale = residual_scale_vector(scale, env.action_space.shape[0],
+                                           getattr(getattr(env.unwrapped, "core", None),
+                                                   "action_groups", None))
         if isinstance(base, str) and base == "reference":
             self.base = None
         elif isinstance(base, (str, os.PathLike)):

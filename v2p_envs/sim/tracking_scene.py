@@ -64,6 +64,12 @@ class SceneIds:
     force_adr: np.ndarray | None = None  # (n_tips, 3) sensordata addresses
     point_sites: np.ndarray | None = None  # wrist, tips, level-1, level-2[, object] sites
     rot_bodies: np.ndarray | None = None  # wrist root[, object]
+    # Robot coordinates before the hand joints in qadr / dadr / act: the six floating-wrist
+    # ones, or an arm's joints.
+    n_base: int = 6
+    # sensordata addresses of the wrist site's world linear then angular velocity (6,): set
+    # when the wrist is not a floating base whose qvel already is its velocity (an arm).
+    wrist_vel_adr: np.ndarray | None = None
 
 
 class TrackingScene:
@@ -84,7 +90,7 @@ class TrackingScene:
         self.substeps = max(1, round(1.0 / (fps * self.cfg.physics_dt_s)))
         self.dt = 1.0 / fps
         scene_cfg = replace(self.cfg.scene, timestep_s=self.dt / self.substeps)
-        spec, info = build_scene(task, hand, scene_cfg)
+        spec, info = self._build_spec(task, hand, scene_cfg)
         self.prefix = info.hand_prefix or ""
         self.object_def = get_object(task.manipulated.object_name) if task is not None else None
         self._add_sensors(spec)
@@ -117,6 +123,17 @@ class TrackingScene:
                                   demo.fps, self.cfg.velocity_feedforward)
 
     # ------------------------------------------------------------------ construction
+    def _build_spec(self, task: object | None, hand: object, scene_cfg: SceneConfig
+                    ) -> tuple[mujoco.MjSpec, object]:
+        """The scene spec and its SceneInfo: the hand on a floating wrist (arm scenes override)."""
+        return build_scene(task, hand, scene_cfg)
+
+    def _robot_names(self) -> tuple[list[str], list[str]]:
+        """(joint names, actuator names) in the model: base then hand, in the bank's order."""
+        p, hand = self.prefix, self.hand
+        return ([p + n for n in (*hand.wrist_joint_names, *hand.joint_names)],
+                [p + a for a in (*hand.wrist_actuator_names, *hand.actuator_names)])
+
     def _add_sensors(self, spec: mujoco.MjSpec) -> None:
         """Tracking sites at the wrist root and object origins (so every tracked point is one
         ``site_xpos`` gather) and the net contact force of each fingertip link on the object."""
@@ -179,15 +196,14 @@ class TrackingScene:
 
     def _find_ids(self, reference: RobotDemo) -> SceneIds:
         m, p, hand = self.model, self.prefix, self.hand
-        names = (*hand.wrist_joint_names, *hand.joint_names)
-        jnt = [m.joint(p + n).id for n in names]
+        joints, actuators = self._robot_names()
+        jnt = [m.joint(n).id for n in joints]
         levels = [(site, lvl) for _, site, lvl in hand.keypoint_sites if lvl != "tip"]
         ids = SceneIds(
             qadr=np.array([m.jnt_qposadr[j] for j in jnt]),
             dadr=np.array([m.jnt_dofadr[j] for j in jnt]),
             hinge_jnt=np.array(jnt[3:6]),
-            act=np.array([m.actuator(p + a).id for a in (*hand.wrist_actuator_names,
-                                                         *hand.actuator_names)]),
+            act=np.array([m.actuator(a).id for a in actuators]),
             root=m.body(p + hand.root_body).id,
             tips=np.array([m.site(p + hand.tip_sites[f]).id for f in hand.fingers]),
             level1=np.array([m.site(p + s).id for s, lvl in levels if lvl == "l1"]),
