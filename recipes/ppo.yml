@@ -121,3 +121,12 @@ V2P/UseBrush-ArtiMano-v0: *residual
 V2P/Hammer-ArtiMano-v0: *residual
 V2P/UseToothbrush-ArtiMano-v0: *residual
 V2P/HoldMicrophone-ArtiMano-v0: *residual
+# the hand on a UR5e arm (residual on the arm-hand reference; action = arm joint targets + hand)
+V2P/StackBlocks-UR5e-XHand-v0: *residual
+V2P/PourCup-UR5e-XHand-v0: *residual
+V2P/PlaceOrange-UR5e-XHand-v0: *residual
+V2P/PourMug-UR5e-XHand-v0: *residual
+V2P/UseBrush-UR5e-XHand-v0: *residual
+V2P/Hammer-UR5e-XHand-v0: *residual
+V2P/UseToothbrush-UR5e-XHand-v0: *residual
+V2P/HoldMicrophone-UR5e-XHand-v0: *residual

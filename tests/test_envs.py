@@ -9,7 +9,7 @@ import pytest
 import v2p_envs  # noqa: F401  (registers the ids)
 from v2p_envs.envs import CoreConfig, Curriculum, TrackingEnv
 from v2p_envs.envs import rewards as R
-from v2p_envs.envs.registration import HAND_ENV_NAMES, TASK_ENV_NAMES, env_table
+from v2p_envs.envs.registration import ARM_ENV_NAMES, HAND_ENV_NAMES, TASK_ENV_NAMES, env_table
 from v2p_envs.envs.termination import GRACE_STEPS
 from v2p_envs.envs.vector_env import TrackingVectorEnv
 from v2p_envs.envs.wrappers import ResidualAction
@@ -23,12 +23,19 @@ def orange_xhand():
     env.close()
 
 
-def test_registry_has_45_ids_matching_the_task_and_hand_registries():
+def test_registry_has_53_ids_matching_the_task_hand_and_arm_registries():
+    from v2p_envs.arms import load_arm
     from v2p_envs.hands import load_hand
     from v2p_envs.tasks import TASK_NAMES, get_task
 
     ids = [k for k in gym.registry if k.startswith("V2P/")]
-    assert len(ids) == 45 and set(ids) == set(env_table())
+    # 8 tasks x 5 hands + 5 imitator ids + 8 tasks on the UR5e with the XHand
+    assert len(ids) == 53 and set(ids) == set(env_table())
+    assert sum("-UR5e-XHand-" in k for k in ids) == 8
+    for arm, (name, hands) in ARM_ENV_NAMES.items():
+        meta = load_arm(arm)
+        assert name == meta.env_name
+        assert set(hands) == {a.get("hand", k) for k, a in meta.adapters.items()}
     assert TASK_ENV_NAMES == {t: get_task(t).env_name for t in TASK_NAMES}
     assert HAND_ENV_NAMES == {h: load_hand(h).metadata["env_name"] for h in HAND_ENV_NAMES}
 

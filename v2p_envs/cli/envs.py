@@ -164,7 +164,8 @@ def _bench_perception(args: argparse.Namespace) -> int:
 def cmd_list(args: argparse.Namespace) -> int:
     from ..envs.registration import env_table
 
-    rows = [{"id": k, "task": v["task"] or "(all)", "hand": v["hand"], "stage": v["stage"],
+    rows = [{"id": k, "task": v["task"] or "(all)", "hand": v["hand"],
+             "arm": v.get("arm", "-"), "stage": v["stage"],
              "action mode": v["action_mode"]} for k, v in env_table().items()
             if args.stage in (None, v["stage"])]
     print_table(rows, "Registered environments (gymnasium.make(id))")

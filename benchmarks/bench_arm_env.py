@@ -1,0 +1,124 @@
+"""Arm-mounted XHand envs (``V2P/<Task>-UR5e-XHand-v0``) beside the floating-hand ones.
+
+Two measurements, both on the zero-residual policy (the reference replay's actions):
+
+* **replay**: per task, one evaluation episode from frame 0 (no randomisation, evaluation
+  thresholds) of ``V2P/<Task>-XHand-v0`` and of ``V2P/<Task>-UR5e-XHand-v0`` (per ``--adapters``)
+  on the same reference (``--variant``): success and the frame the episode ended at (the last
+  frame on success), with the termination reasons;
+* **speed** (``--speed-task``): control steps/s of one env (the replay with autoreset) and of
+  the batched vector env (16 copies, 2 threads), floating vs arm, with the raw physics rate of
+  each model (Python ``mj_step`` loop) for scale.
+
+Run: ``python benchmarks/bench_arm_env.py [--variant gt] [--adapters xhand xhand_back]``.
+Writes ``--out`` (default out/bench/arm_env_<variant>.json) and prints Markdown tables. The
+IK behind each arm env runs at make time (2-3 s a reference).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from v2p_envs.envs.bench import _time_single, _time_vector, raw_rates  # noqa: E402
+from v2p_envs.envs.tracking_env import TrackingEnv  # noqa: E402
+from v2p_envs.envs.vector_env import TrackingVectorEnv  # noqa: E402
+from v2p_envs.tasks import TASK_NAMES  # noqa: E402
+
+
+def replay_episode(env: TrackingEnv) -> dict:
+    """The zero-residual episode from frame 0: success, end frame, last frame, reasons."""
+    env.reset(seed=0, options={"eval": True})
+    while True:
+        *_, term, trunc, info = env.step(env.reference_action())
+        if term or trunc:
+            break
+    return {"success": bool(info["success"]), "frame": int(info["frame"]),
+            "last": int(env.core.bank.length[0]) - 1, "reasons": info.get("fail_reasons", [])}
+
+
+def speed(task: str, variant: str, adapter: str | None, steps: int) -> list[dict]:
+    rows = []
+    for arm in (None, "ur5e"):
+        kw = {"arm": arm, "adapter": adapter} if arm else {}
+        env = TrackingEnv(task, "xhand", reference=variant, eval_mode=True, randomization=None,
+                          **kw)
+        raw = raw_rates(env, 16, 2)
+        rate, overhead = _time_single(env, steps)
+        env.close()
+        vec = TrackingVectorEnv(16, task, "xhand", reference=variant, eval_mode=True,
+                                randomization=None, n_threads=2, **kw)
+        vrate = _time_vector(vec, max(1, steps // 4), lambda v: v.core.reference_action())
+        vec.close()
+        rows.append({"robot": "UR5e + XHand" if arm else "floating XHand", "task": task,
+                     "substeps": raw["substeps"], "raw_1thread": raw["raw_1thread"],
+                     "env_1": rate, "python_overhead_env_1": overhead, "vector_16": vrate})
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variant", default="full", help="reference variant (full, gt, ...)")
+    parser.add_argument("--adapters", nargs="+", default=["xhand"],
+                        help="arm adapters to run (xhand = inline, xhand_back)")
+    parser.add_argument("--tasks", nargs="+", default=list(TASK_NAMES))
+    parser.add_argument("--speed-task", default="place_orange", help="'' skips the speed part")
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    table = []
+    for task in args.tasks:
+        row = {"task": task}
+        env = TrackingEnv(task, "xhand", reference=args.variant, randomization=None)
+        row["floating"] = replay_episode(env)
+        env.close()
+        for adapter in args.adapters:
+            t0 = time.perf_counter()
+            env = TrackingEnv(task, "xhand", reference=args.variant, randomization=None,
+                              arm="ur5e", adapter=adapter)
+            row[f"make_s_{adapter}"] = time.perf_counter() - t0
+            row[adapter] = replay_episode(env)
+            env.close()
+        table.append(row)
+        print(json.dumps(row), flush=True)
+
+    def cell(r: dict) -> str:
+        end = f"{r['frame']}/{r['last']}"
+        return f"{end} ok" if r["success"] else f"{end} ({', '.join(r['reasons'])})"
+
+    print(f"\nZero-residual replay from frame 0, variant {args.variant}: end frame / last frame")
+    print("| task | floating XHand | " + " | ".join(f"UR5e {a}" for a in args.adapters) + " |")
+    print("|---|---|" + "---|" * len(args.adapters))
+    for r in table:
+        print(f"| {r['task']} | {cell(r['floating'])} | "
+              + " | ".join(cell(r[a]) for a in args.adapters) + " |")
+    for key in ["floating", *args.adapters]:
+        n = sum(r[key]["success"] for r in table)
+        print(f"{key}: {n}/{len(table)} successes")
+    speeds = speed(args.speed_task, args.variant, args.adapters[0], args.steps) \
+        if args.speed_task else []
+    if speeds:
+        print(f"\nSpeed ({args.speed_task}, {os.cpu_count()} CPUs; control steps/s)")
+        print("| robot | substeps | raw mj_step 1 thread (physics steps/s) | env | Python overhead "
+              "| vector 16 (2 threads) |")
+        print("|---|---|---|---|---|---|")
+        for s in speeds:
+            print(f"| {s['robot']} | {s['substeps']} | {s['raw_1thread']:.0f} | {s['env_1']:.0f} "
+                  f"| {s['python_overhead_env_1']:.0%} | {s['vector_16']:.0f} |")
+    out = Path(args.out or f"out/bench/arm_env_{args.variant}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(json.dumps({"cpu_count": os.cpu_count(), "variant": args.variant,
+                               "replay": table, "speed": speeds}, indent=1))
+    os.replace(tmp, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
