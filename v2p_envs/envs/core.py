@@ -145,6 +145,12 @@ class TrackingCore:
         self.time, self.site_xpos = b.bind("time"), b.bind("site_xpos")
         self.xmat, self.xaxis = b.bind("xmat"), b.bind("xaxis")
         self.sensordata, self.warmstart = b.bind("sensordata"), b.bind("qacc_warmstart")
+        # an arm under hand impedance: its target frame follows the arm's joint targets
+        self._hand_target = getattr(scene, "hand_target", None)
+        if self._hand_target is not None:
+            k = scene.target_mocap
+            self._mocap_pos, self._mocap_quat = (b.bind("mocap_pos")[:, k],
+                                                 b.bind("mocap_quat")[:, k])
         randomized = self.cfg.randomization is not None and self.cfg.randomization.enabled
         # Under DR every copy has its own friction, masses and gravity (self.model: nominal).
         self.params = ({"geom_friction": b.expand("geom_friction"),
@@ -160,7 +166,9 @@ class TrackingCore:
         self.eval_mode = np.zeros(self.n, dtype=bool)
         self.total_steps = 0
         self.factor_override: float | None = None
-        self.last_action = np.zeros((self.n, self.model.nu))
+        # actions drive ids.act: every actuator but an arm impedance's (its targets follow)
+        self.nu = len(self.ids.act)
+        self.last_action = np.zeros((self.n, self.nu))
         self._setup_assist()
         self.observation = Observation(self.bank, hand, task, self.object_def,
                                        self.cfg.lookahead, self.n, self.cfg.obs_limit,
@@ -250,8 +258,8 @@ class TrackingCore:
         nb = self.ids.n_base
         if self.ids.wrist_vel_adr is None:
             return {"wrist_pos": slice(0, 3), "wrist_rot": slice(3, 6),
-                    "fingers": slice(6, self.model.nu)}
-        return {"arm": slice(0, nb), "fingers": slice(nb, self.model.nu)}
+                    "fingers": slice(6, self.nu)}
+        return {"arm": slice(0, nb), "fingers": slice(nb, self.nu)}
 
     @property
     def obs_dim(self) -> int:
@@ -328,6 +336,9 @@ class TrackingCore:
             if perturb is not None:
                 self._perturb_object(qpos, perturb, rng)
         self.ctrl[i, self.ids.act] = bank.ctrl[g]
+        if self._hand_target is not None:
+            self._mocap_pos[i], self._mocap_quat[i] = (
+                x[0] for x in self._hand_target(bank.ctrl[g, :self.ids.n_base]))
         self.time[i] = _TIME_ORIGIN_S + start * self.dt
         self.batch.forward(ids)
         self.ref[i], self.frame[i], self.steps[i] = r, start, 0
@@ -370,6 +381,8 @@ class TrackingCore:
         True where the simulation diverged: MuJoCo then resets that copy's data (time 0)."""
         t_before = self.time.copy()
         self.ctrl[:, self.ids.act] = ctrl
+        if self._hand_target is not None:
+            self._mocap_pos[:], self._mocap_quat[:] = self._hand_target(ctrl[:, :self.ids.n_base])
         if self._assist and self.assist_weight().any():
             # the spring is re-evaluated every few substeps: held over a whole control step
             # (34 ms) a spring stiff enough to matter would be unstable
@@ -406,8 +419,8 @@ class TrackingCore:
     def step(self, action: np.ndarray) -> dict[str, Any]:
         """Apply actions (n, nu) in [-1, 1]; returns the batch's rewards, flags and errors."""
         action = np.asarray(action, dtype=float)
-        if action.size != self.n * self.model.nu:
-            raise ValueError(f"action: expected {self.n} x {self.model.nu} values (copies x "
+        if action.size != self.n * self.nu:
+            raise ValueError(f"action: expected {self.n} x {self.nu} values (copies x "
                              f"actuators), got shape {action.shape}")
         action = action.reshape(self.n, -1)
         if not np.isfinite(action).all():

@@ -26,7 +26,9 @@ Arm-mounted hand (``arm="ur5e"``, ids ``V2P/<Task>-UR5e-<Hand>-v0``): the same t
 targets, reward and termination; the robot is the arm carrying the hand
 (:class:`~v2p_envs.sim.arm_tracking_scene.ArmTrackingScene`): the action's first entries are
 the arm's joint targets over its joint ranges instead of the wrist's six, reset states and the
-zero-residual base come from the arm-hand reference (``arm_reference``, ``adapter``), and the
+zero-residual base come from the arm-hand reference (``arm_reference``, ``adapter``; the arm
+executes its targets with joint servos, or ``arm_control="impedance"``: a Cartesian impedance
+at the hand with the floating wrist's gains, :mod:`v2p_envs.sim.arm_impedance`), and the
 observation appends the arm's joints (``arm_joint_pos``, ``arm_joint_vel``,
 ``ref_arm_joint_pos``).
 
@@ -58,10 +60,11 @@ STAGES = ("imitator", "residual")
 def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
               config: CoreConfig | None, overrides: dict[str, Any],
               natural_motions: int = 0, arm: str | None = None, adapter: str | None = None,
-              arm_reference: Any = None) -> TrackingCore:
+              arm_reference: Any = None, arm_control: str = "joint") -> TrackingCore:
     """The core of one env id. ``arm`` (e.g. ``"ur5e"``): the hand on that arm (``adapter``
     from its metadata), following the arm-hand reference ``arm_reference``
-    (:func:`~v2p_envs.envs.arm_loading.resolve_arm_reference`; None: solved by the IK)."""
+    (:func:`~v2p_envs.envs.arm_loading.resolve_arm_reference`; None: solved by the IK),
+    executed by ``arm_control`` (``"joint"`` servos or the hand ``"impedance"``)."""
     from dataclasses import fields, replace
 
     if stage not in STAGES:
@@ -85,8 +88,9 @@ def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
 
         refs += natural_references(hand_model.name, natural_motions)
     if arm is None:
-        if adapter is not None or arm_reference is not None:
-            raise ValueError("adapter / arm_reference: only with an arm (arm='ur5e')")
+        if adapter is not None or arm_reference is not None or arm_control != "joint":
+            raise ValueError("adapter / arm_reference / arm_control: only with an arm "
+                             "(arm='ur5e')")
         return TrackingCore(hand_model, refs, get_task(task) if residual else None, n=n,
                             config=cfg)
     if not residual:
@@ -99,7 +103,8 @@ def make_core(task: str | None, hand: str, stage: str, reference: Any, n: int,
     arm_demos = [resolve_arm_reference(r, arm_hand, arm_reference) for r in refs]
     return TrackingCore(hand_model, refs, get_task(task), n=n, config=cfg,
                         scene_type=ArmTrackingScene,
-                        scene_kwargs={"arm_hand": arm_hand, "arm_demos": arm_demos})
+                        scene_kwargs={"arm_hand": arm_hand, "arm_demos": arm_demos,
+                                      "arm_control": arm_control})
 
 
 def perturbation_option(value: Any) -> Any:
@@ -151,15 +156,16 @@ class TrackingEnv(gym.Env):
                  render_size: tuple[int, int] = (320, 240), camera: str = "front",
                  config: CoreConfig | None = None, natural_motions: int = 0,
                  arm: str | None = None, adapter: str | None = None,
-                 arm_reference: Any = None, **options: Any) -> None:
+                 arm_reference: Any = None, arm_control: str = "joint",
+                 **options: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r} unsupported; use 'rgb_array' or None")
         self.core = make_core(task, hand, stage, reference, 1, config, options, natural_motions,
-                              arm, adapter, arm_reference)
+                              arm, adapter, arm_reference, arm_control)
         self.stage, self.eval_mode = stage, bool(eval_mode)
         self.render_mode, self.render_size, self.camera = render_mode, render_size, camera
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.core.dt)}
-        nu = self.core.model.nu
+        nu = self.core.nu
         self.action_space = gym.spaces.Box(-1.0, 1.0, (nu,), np.float32)
         lim = self.core.cfg.obs_limit  # observations are clipped to it (the core's docstring)
         self.observation_space = gym.spaces.Box(-lim, lim, (self.core.obs_dim,), np.float32)

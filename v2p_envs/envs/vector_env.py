@@ -38,24 +38,25 @@ class TrackingVectorEnv(VectorEnv):
                  residual_scale: float | Mapping[str, float] = 0.1,
                  config: CoreConfig | None = None, natural_motions: int = 0,
                  arm: str | None = None, adapter: str | None = None,
-                 arm_reference: Any = None, **options: Any) -> None:
+                 arm_reference: Any = None, arm_control: str = "joint",
+                 **options: Any) -> None:
         if action_mode not in ("absolute", "residual"):
             raise ValueError(f"unknown action_mode {action_mode!r}")
         self.core = make_core(task, hand, stage, reference, num_envs, config, options,
-                              natural_motions, arm, adapter, arm_reference)
+                              natural_motions, arm, adapter, arm_reference, arm_control)
         self.num_envs = int(num_envs)
         self.eval_mode = bool(eval_mode)
         self.residual = action_mode == "residual"
         from .wrappers import residual_scale_vector
 
-        self.scale = residual_scale_vector(residual_scale, self.core.model.nu,
+        self.scale = residual_scale_vector(residual_scale, self.core.nu,
                                            self.core.action_groups)
         self.base = None if (isinstance(base, str) and base == "reference") else base
         if self.residual and self.base is not None and not callable(self.base):
             from .wrappers import SB3Base
 
             self.base = SB3Base(base)  # batched: one forward for every copy
-        nu = self.core.model.nu
+        nu = self.core.nu
         dim = self.core.obs_dim + (nu if self.residual else 0)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (nu,), np.float32)
         lim = self.core.cfg.obs_limit  # observations are clipped to it (the core's docstring)

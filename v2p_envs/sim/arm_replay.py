@@ -28,16 +28,19 @@ from .replay import ReplayConfig, ReplayResult, _set_friction, reference_control
 def replay_arm(demo: ArmHandDemo, config: ReplayConfig | None = None,
                arm_hand: ArmHandModel | None = None,
                object_reference: np.ndarray | None = None,
-               targets: str = "qpos") -> ReplayResult:
+               targets: str = "qpos", arm_control: str = "joint") -> ReplayResult:
     """Replay ``demo`` with the arm's position servos and the hand's PD in its task's scene.
 
     ``targets``: ``"qpos"`` drives the kinematic fingers (as :func:`replay` does by default),
     ``"control"`` the squeezed finger targets (the environments' zero-residual base).
     ``object_reference`` (T, n_obj, 7): where the objects start and should go (default: the
     demo's ``object_pose``). ``arm_hand`` must carry the demo's hand (default: loaded from the
-    demo's names and adapter).
+    demo's names and adapter). ``arm_control``: ``"joint"`` (the arm's joint servos) or
+    ``"impedance"`` (the hand held at the forward kinematics of the arm targets by the floating
+    wrist's Cartesian PD, :mod:`~v2p_envs.sim.arm_impedance`).
     """
     from ..tasks import get_task
+    from .arm_impedance import JointTargetFK, check_control, lag_actuators, target_mocap
 
     if targets not in ("qpos", "control"):
         raise ValueError(f"targets: expected 'qpos' or 'control', got {targets!r}")
@@ -55,7 +58,9 @@ def replay_arm(demo: ArmHandDemo, config: ReplayConfig | None = None,
     task = get_task(demo.task)
     substeps = max(1, round(1.0 / (demo.fps * cfg.physics_dt_s)))
     scene_cfg = _replace(cfg.scene, timestep_s=1.0 / (demo.fps * substeps))
-    spec, info = build_arm_scene(task, arm_hand, demo.base_pos, demo.base_quat, scene_cfg)
+    check_control(arm_control)
+    spec, info = build_arm_scene(task, arm_hand, demo.base_pos, demo.base_quat, scene_cfg,
+                                 control=arm_control)
     model = spec.compile()
     _set_friction(model, info.hand_prefix or "", list(info.object_bodies), cfg)
     data = mujoco.MjData(model)
@@ -73,8 +78,18 @@ def replay_arm(demo: ArmHandDemo, config: ReplayConfig | None = None,
     mujoco.mj_forward(model, data)
     data.qvel[dadr] = 0.0
     qpos = demo.control_qpos if targets == "control" else demo.qpos
-    ctrl = reference_controls(model, act, arm_hand.hand, qpos, demo.fps,
-                              cfg.velocity_feedforward, n_base=demo.n_arm_joints)
+    ctrl = reference_controls(model, lag_actuators(model, arm_hand, arm_control),
+                              arm_hand.hand, qpos, demo.fps, cfg.velocity_feedforward,
+                              n_base=demo.n_arm_joints)
+    before = None
+    if arm_control == "impedance":
+        fk, k = JointTargetFK(model, arm_hand), target_mocap(model)
+
+        def before(t: int) -> None:  # the hand's target: where the arm targets put it
+            pos, quat = fk(ctrl[t, :demo.n_arm_joints])
+            data.mocap_pos[k], data.mocap_quat[k] = pos[0], quat[0]
+
+        before(0)
     root = model.body(arm_hand.hand_root).id
     reached = np.zeros((demo.n_frames, 7))
 
@@ -82,7 +97,7 @@ def replay_arm(demo: ArmHandDemo, config: ReplayConfig | None = None,
         reached[t, :3], reached[t, 3:] = data.xpos[root], data.xquat[root]
 
     result = track_object(model, data, act, ctrl, substeps, task, reference, cfg,
-                          demo.object_names, observe)
+                          demo.object_names, observe, before)
     # How closely the servos carried the hand: its root against the reference wrist pose.
     result.extra["wrist_pos_error_m"] = np.linalg.norm(
         reached[:, :3] - demo.wrist_target[:, :3], axis=1)

@@ -77,9 +77,15 @@ def base_pose(demo: RobotDemo, arm_hand: ArmHandModel,
 
 def build_arm_scene(task: object | str | None, arm_hand: ArmHandModel, base_pos: np.ndarray,
                     base_quat: np.ndarray, config: SceneConfig | None = None,
-                    arm_config: ArmSceneConfig | None = None) -> tuple[mujoco.MjSpec, SceneInfo]:
+                    arm_config: ArmSceneConfig | None = None,
+                    control: str = "joint") -> tuple[mujoco.MjSpec, SceneInfo]:
     """Room + table + the task's objects (initial layout) + the arm at ``base_pos`` /
-    ``base_quat`` (world) with the hand on its flange. ``info.hand_prefix`` is ``"hand/"``."""
+    ``base_quat`` (world) with the hand on its flange. ``info.hand_prefix`` is ``"hand/"``.
+    ``control``: ``"joint"`` (the arm's joint servos) or ``"impedance"`` (the hand held by a
+    Cartesian impedance, :mod:`~v2p_envs.sim.arm_impedance`)."""
+    from .arm_impedance import add_hand_impedance, check_control
+
+    check_control(control)
     config = config or SceneConfig()
     arm_cfg = arm_config or ArmSceneConfig()
     spec, info = room_spec(task, config)
@@ -92,6 +98,8 @@ def build_arm_scene(task: object | str | None, arm_hand: ArmHandModel, base_pos:
             pos=[float(base_pos[0]), float(base_pos[1]), (top + floor) / 2],
             rgba=[0.3, 0.3, 0.32, 1.0])
     arm_hand.attach(spec, np.asarray(base_pos, float), np.asarray(base_quat, float))
+    if control == "impedance":
+        add_hand_impedance(spec, arm_hand, config)
     info.hand_prefix = "hand/"
     if not config.hand_self_collision:
         _exclude_hand_pairs(spec, info.hand_prefix)

@@ -9,7 +9,9 @@ initialisation and zero-residual PD targets come from the arm-hand reference
 The scene and its physics are :func:`~v2p_envs.sim.arm_replay.replay_arm`'s (the same
 ``build_arm_scene``, servos and friction), so a zero-residual episode replays as it does.
 The wrist's world velocities come from velocity sensors on the wrist site: with an arm they are
-no longer six qvel entries.
+no longer six qvel entries. ``arm_control="impedance"`` holds the hand by a Cartesian impedance
+at the forward kinematics of the arm targets (:mod:`.arm_impedance`): :attr:`hand_target` is
+that forward kinematics, which the core applies every control step.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 from ..arm_demo import ArmHandDemo
 from ..arms import ArmHandModel
 from ..demo import RobotDemo
+from .arm_impedance import JointTargetFK, check_control, lag_actuators, target_mocap
 from .arm_scene import build_arm_scene
 from .reference_bank import velocity
 from .replay import reference_controls
@@ -33,8 +36,9 @@ class ArmTrackingScene(TrackingScene):
 
     def __init__(self, hand: object, references: list[RobotDemo], task: object | None,
                  config: TrackingSceneConfig | None = None, *, arm_hand: ArmHandModel,
-                 arm_demos: list[ArmHandDemo]) -> None:
+                 arm_demos: list[ArmHandDemo], arm_control: str = "joint") -> None:
         cfg = config or TrackingSceneConfig()
+        self.arm_control = check_control(arm_control)
         if cfg.control_decimation != 1:
             raise ValueError("control_decimation: the arm-hand scene steps once per reference "
                              "frame (1)")
@@ -53,6 +57,11 @@ class ArmTrackingScene(TrackingScene):
         self.arm_demos = list(arm_demos)
         self._arm_of = {id(r): a for r, a in zip(references, arm_demos, strict=True)}
         super().__init__(hand, references, task, cfg)
+        # Under impedance control the core moves the hand's target frame to the forward
+        # kinematics of the arm's joint targets every control step (hand_target).
+        self.hand_target = (JointTargetFK(self.model, arm_hand)
+                            if self.arm_control == "impedance" else None)
+        self.target_mocap = target_mocap(self.model) if self.hand_target else -1
         # Reference-state init and the joint references of the observation: the arm-hand
         # coordinates (the hand joints are the reference's, copied by the IK).
         self.bank.qpos = np.concatenate([a.qpos for a in self.arm_demos])
@@ -61,7 +70,8 @@ class ArmTrackingScene(TrackingScene):
     def _build_spec(self, task: object | None, hand: object, scene_cfg: SceneConfig
                     ) -> tuple[mujoco.MjSpec, object]:
         first = self.arm_demos[0]
-        return build_arm_scene(task, self.arm_hand, first.base_pos, first.base_quat, scene_cfg)
+        return build_arm_scene(task, self.arm_hand, first.base_pos, first.base_quat, scene_cfg,
+                               control=self.arm_control)
 
     def _robot_names(self) -> tuple[list[str], list[str]]:
         ah = self.arm_hand
@@ -91,8 +101,10 @@ class ArmTrackingScene(TrackingScene):
         :func:`~v2p_envs.sim.arm_replay.replay_arm` with ``targets="control"`` drives them."""
         arm = self._arm_of[id(demo)]
         qpos = arm.control_qpos if self.task is not None else arm.qpos
-        return reference_controls(self.model, list(self.ids.act), self.hand, qpos, arm.fps,
-                                  self.cfg.velocity_feedforward, n_base=arm.n_arm_joints)
+        return reference_controls(self.model, lag_actuators(self.model, self.arm_hand,
+                                                            self.arm_control),
+                                  self.hand, qpos, arm.fps, self.cfg.velocity_feedforward,
+                                  n_base=arm.n_arm_joints)
 
     def _ctrl_range(self) -> tuple[np.ndarray, np.ndarray]:
         """Every actuator's control range: the arm's published joint ranges, the fingers'."""

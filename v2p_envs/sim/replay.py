@@ -179,11 +179,13 @@ def replay(robot: RobotDemo, config: ReplayConfig | None = None, hand: object | 
 def track_object(model: mujoco.MjModel, data: mujoco.MjData, act: list[int],
                  ctrl_ref: np.ndarray, substeps: int, task: object, reference: np.ndarray,
                  cfg: ReplayConfig, object_names: tuple[str, ...],
-                 observe: Callable[[int], None] | None = None) -> ReplayResult:
+                 observe: Callable[[int], None] | None = None,
+                 before: Callable[[int], None] | None = None) -> ReplayResult:
     """Run the PD targets ``ctrl_ref`` (T, len(act)) from the state in ``data`` (``substeps``
     physics steps per frame) and score the task's manipulated object against ``reference``
     (T, n_obj, 7): the measurement every replay (floating wrist or arm) shares. ``observe(t)``
-    is called after frame ``t``'s physics (to record more of the state)."""
+    is called after frame ``t``'s physics (to record more of the state), ``before(t)`` before
+    it (after its controls are set: to move a mocap target)."""
     from ..objects import get_object
 
     manipulated = task.manipulated.name
@@ -196,6 +198,8 @@ def track_object(model: mujoco.MjModel, data: mujoco.MjData, act: list[int],
     for t in range(len(ctrl_ref)):
         if t > 0:
             data.ctrl[act] = ctrl_ref[t]
+            if before is not None:
+                before(t)
             for _ in range(substeps):
                 mujoco.mj_step(model, data)
         sim_pose[t, :3] = data.xpos[body]
