@@ -3,9 +3,10 @@
 Two measurements, both on the zero-residual policy (the reference replay's actions):
 
 * **replay**: per task, one evaluation episode from frame 0 (no randomisation, evaluation
-  thresholds) of ``V2P/<Task>-XHand-v0`` and of ``V2P/<Task>-UR5e-XHand-v0`` (per ``--adapters``)
-  on the same reference (``--variant``): success and the frame the episode ended at (the last
-  frame on success), with the termination reasons;
+  thresholds) of ``V2P/<Task>-XHand-v0`` and of ``V2P/<Task>-UR5e-XHand-v0`` (per ``--adapters``
+  and ``--controls``: joint servos, hand impedance) on the same reference (``--variant``):
+  success and the frame the episode ended at (the last frame on success), with the
+  termination reasons;
 * **speed** (``--speed-task``): control steps/s of one env (the replay with autoreset) and of
   the batched vector env (16 copies, 2 threads), floating vs arm, with the raw physics rate of
   each model (Python ``mj_step`` loop) for scale.
@@ -43,10 +44,11 @@ def replay_episode(env: TrackingEnv) -> dict:
             "last": int(env.core.bank.length[0]) - 1, "reasons": info.get("fail_reasons", [])}
 
 
-def speed(task: str, variant: str, adapter: str | None, steps: int) -> list[dict]:
+def speed(task: str, variant: str, adapter: str | None, steps: int,
+          controls: list[str]) -> list[dict]:
     rows = []
-    for arm in (None, "ur5e"):
-        kw = {"arm": arm, "adapter": adapter} if arm else {}
+    for arm, control in [(None, None), *(("ur5e", c) for c in controls)]:
+        kw = {"arm": arm, "adapter": adapter, "arm_control": control} if arm else {}
         env = TrackingEnv(task, "xhand", reference=variant, eval_mode=True, randomization=None,
                           **kw)
         raw = raw_rates(env, 16, 2)
@@ -56,7 +58,8 @@ def speed(task: str, variant: str, adapter: str | None, steps: int) -> list[dict
                                 randomization=None, n_threads=2, **kw)
         vrate = _time_vector(vec, max(1, steps // 4), lambda v: v.core.reference_action())
         vec.close()
-        rows.append({"robot": "UR5e + XHand" if arm else "floating XHand", "task": task,
+        rows.append({"robot": f"UR5e + XHand ({control})" if arm else "floating XHand",
+                     "task": task,
                      "substeps": raw["substeps"], "raw_1thread": raw["raw_1thread"],
                      "env_1": rate, "python_overhead_env_1": overhead, "vector_16": vrate})
     return rows
@@ -67,6 +70,8 @@ def main() -> int:
     parser.add_argument("--variant", default="full", help="reference variant (full, gt, ...)")
     parser.add_argument("--adapters", nargs="+", default=["xhand"],
                         help="arm adapters to run (xhand = inline, xhand_back)")
+    parser.add_argument("--controls", nargs="+", default=["joint", "impedance"],
+                        help="arm controls to run (joint servos, hand impedance)")
     parser.add_argument("--tasks", nargs="+", default=list(TASK_NAMES))
     parser.add_argument("--speed-task", default="place_orange", help="'' skips the speed part")
     parser.add_argument("--steps", type=int, default=400)
@@ -79,12 +84,13 @@ def main() -> int:
         row["floating"] = replay_episode(env)
         env.close()
         for adapter in args.adapters:
-            t0 = time.perf_counter()
-            env = TrackingEnv(task, "xhand", reference=args.variant, randomization=None,
-                              arm="ur5e", adapter=adapter)
-            row[f"make_s_{adapter}"] = time.perf_counter() - t0
-            row[adapter] = replay_episode(env)
-            env.close()
+            for control in args.controls:
+                t0 = time.perf_counter()
+                env = TrackingEnv(task, "xhand", reference=args.variant, randomization=None,
+                                  arm="ur5e", adapter=adapter, arm_control=control)
+                row[f"make_s_{adapter}_{control}"] = time.perf_counter() - t0
+                row[f"{adapter}_{control}"] = replay_episode(env)
+                env.close()
         table.append(row)
         print(json.dumps(row), flush=True)
 
@@ -93,16 +99,17 @@ def main() -> int:
         return f"{end} ok" if r["success"] else f"{end} ({', '.join(r['reasons'])})"
 
     print(f"\nZero-residual replay from frame 0, variant {args.variant}: end frame / last frame")
-    print("| task | floating XHand | " + " | ".join(f"UR5e {a}" for a in args.adapters) + " |")
-    print("|---|---|" + "---|" * len(args.adapters))
+    cols = [f"{a}_{c}" for a in args.adapters for c in args.controls]
+    print("| task | floating XHand | " + " | ".join(f"UR5e {c}" for c in cols) + " |")
+    print("|---|---|" + "---|" * len(cols))
     for r in table:
         print(f"| {r['task']} | {cell(r['floating'])} | "
-              + " | ".join(cell(r[a]) for a in args.adapters) + " |")
-    for key in ["floating", *args.adapters]:
+              + " | ".join(cell(r[c]) for c in cols) + " |")
+    for key in ["floating", *cols]:
         n = sum(r[key]["success"] for r in table)
         print(f"{key}: {n}/{len(table)} successes")
-    speeds = speed(args.speed_task, args.variant, args.adapters[0], args.steps) \
-        if args.speed_task else []
+    speeds = speed(args.speed_task, args.variant, args.adapters[0], args.steps,
+                   args.controls) if args.speed_task else []
     if speeds:
         print(f"\nSpeed ({args.speed_task}, {os.cpu_count()} CPUs; control steps/s)")
         print("| robot | substeps | raw mj_step 1 thread (physics steps/s) | env | Python overhead "

@@ -302,8 +302,13 @@ def test_arm_replay_carries_the_hand(arm_hand):
     assert len(arm.pos_error_m) == len(floating.pos_error_m) == 30
     assert arm.extra["wrist_pos_error_m"].max() < 0.01  # the servos carry the hand
     assert arm.success == floating.success  # the object rests in both over these frames
+    # the hand impedance (floating wrist's Cartesian PD at the FK of the arm targets) too
+    soft = replay_arm(arm_demo, arm_hand=arm_hand, targets="control", arm_control="impedance")
+    assert soft.extra["wrist_pos_error_m"].max() < 0.01 and soft.success == floating.success
     with pytest.raises(ValueError, match="targets"):
         replay_arm(arm_demo, arm_hand=arm_hand, targets="squeeze")
+    with pytest.raises(ValueError, match="arm_control"):
+        replay_arm(arm_demo, arm_hand=arm_hand, arm_control="torque")
 
 
 def test_cli_arm_writes_the_reports(tmp_path):

@@ -125,3 +125,43 @@ def test_wrong_arm_reference_and_stage_are_clear_errors(envs):
         TrackingEnv(None, "xhand", stage="imitator", arm="ur5e")
     with pytest.raises(ValueError, match="only with an arm"):
         TrackingEnv("place_orange", "xhand", adapter="xhand_back")
+
+
+def _yield_under_push(core, force_n: float = 20.0, steps: int = 400) -> float:
+    """How far (m) a steady push on the hand root moves it, the controls held."""
+    import mujoco
+
+    m, root = core.model, core.ids.root
+    site = m.site("track/wrist").id
+    ends = []
+    for push in (0.0, force_n):
+        d = core.render_data(0)
+        d.xfrc_applied[root, :3] = [push, 0.0, 0.0]
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        ends.append(d.site_xpos[site].copy())
+    core._render_data = None
+    return float(np.linalg.norm(ends[1] - ends[0]))
+
+
+def test_hand_impedance_yields_like_the_floating_wrist(envs):
+    arm, floating = envs
+    soft = TrackingEnv("place_orange", "xhand", arm="ur5e", randomization=None,
+                       arm_control="impedance")
+    assert soft.action_space == arm.action_space  # still arm joint targets + hand
+    moved = {}
+    for name, env in (("floating", floating), ("joint", arm), ("impedance", soft)):
+        env.reset(seed=0, options={"eval": True})
+        moved[name] = _yield_under_push(env.core)
+    # 20 N on the floating wrist's 5.3 kN/m PD: ~4 mm; the joint servos are several times
+    # stiffer at the hand; the impedance gives way as the floating wrist does
+    assert moved["floating"] > 0.002
+    assert moved["joint"] < 0.5 * moved["floating"]
+    assert moved["impedance"] == pytest.approx(moved["floating"], rel=0.05)
+    # the zero-residual replay keeps the hand on the reference path under impedance too
+    soft.reset(seed=0, options={"eval": True})
+    for _ in range(60):
+        *_, term, trunc, info = soft.step(soft.reference_action())
+        assert not term, info.get("fail_reasons")
+    assert info["error/wrist_pos"] < 0.02
+    soft.close()
