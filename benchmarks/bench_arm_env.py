@@ -8,8 +8,9 @@ Two measurements, both on the zero-residual policy (the reference replay's actio
   success and the frame the episode ended at (the last frame on success), with the
   termination reasons;
 * **speed** (``--speed-task``): control steps/s of one env (the replay with autoreset) and of
-  the batched vector env (16 copies, 2 threads), floating vs arm, with the raw physics rate of
-  each model (Python ``mj_step`` loop) for scale.
+  the batched vector env (16 copies, 2 threads), floating vs arm, in interleaved rounds (medians
+  and per-round ratios to the floating hand: robust to a machine shared with other work), with
+  the raw physics rate of each model (Python ``mj_step`` loop) for scale.
 
 Run: ``python benchmarks/bench_arm_env.py [--variant gt] [--adapters xhand xhand_back]``.
 Writes ``--out`` (default out/bench/arm_env_<variant>.json) and prints Markdown tables. The
@@ -24,6 +25,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -45,23 +48,43 @@ def replay_episode(env: TrackingEnv) -> dict:
 
 
 def speed(task: str, variant: str, adapter: str | None, steps: int,
-          controls: list[str]) -> list[dict]:
-    rows = []
-    for arm, control in [(None, None), *(("ur5e", c) for c in controls)]:
+          controls: list[str], rounds: int = 5) -> list[dict]:
+    """Steps/s of each robot's single env and 16-copy vector env, measured in ``rounds``
+    interleaved rounds (a machine shared with other work drifts: each round times every robot
+    back to back, the medians and the per-round ratios to the floating hand are reported)."""
+    robots = [(None, None), *(("ur5e", c) for c in controls)]
+    envs, vecs, raw = [], [], []
+    for arm, control in robots:
         kw = {"arm": arm, "adapter": adapter, "arm_control": control} if arm else {}
         env = TrackingEnv(task, "xhand", reference=variant, eval_mode=True, randomization=None,
                           **kw)
-        raw = raw_rates(env, 16, 2)
-        rate, overhead = _time_single(env, steps)
-        env.close()
-        vec = TrackingVectorEnv(16, task, "xhand", reference=variant, eval_mode=True,
-                                randomization=None, n_threads=2, **kw)
-        vrate = _time_vector(vec, max(1, steps // 4), lambda v: v.core.reference_action())
-        vec.close()
+        # raw physics replays the recorded controls only: an impedance's mocap target would
+        # stay put, so that rate would not be the same motion
+        raw.append(float("nan") if control == "impedance" else raw_rates(env, 16, 2)[
+            "raw_1thread"])
+        envs.append(env)
+        vecs.append(TrackingVectorEnv(16, task, "xhand", reference=variant, eval_mode=True,
+                                      randomization=None, n_threads=2, **kw))
+    single = np.zeros((rounds, len(robots)))
+    vector = np.zeros((rounds, len(robots)))
+    overhead = np.zeros((rounds, len(robots)))
+    for r in range(rounds):
+        for k in range(len(robots)):
+            single[r, k], overhead[r, k] = _time_single(envs[k], steps)
+            vector[r, k] = _time_vector(vecs[k], max(1, steps // 4),
+                                        lambda v: v.core.reference_action())
+    for e in envs + vecs:
+        e.close()
+    rows = []
+    for k, (arm, control) in enumerate(robots):
         rows.append({"robot": f"UR5e + XHand ({control})" if arm else "floating XHand",
-                     "task": task,
-                     "substeps": raw["substeps"], "raw_1thread": raw["raw_1thread"],
-                     "env_1": rate, "python_overhead_env_1": overhead, "vector_16": vrate})
+                     "task": task, "substeps": envs[k].core.substeps, "raw_1thread": raw[k],
+                     "env_1": float(np.median(single[:, k])),
+                     "env_1_vs_floating": float(np.median(single[:, k] / single[:, 0])),
+                     "python_overhead_env_1": float(np.median(overhead[:, k])),
+                     "vector_16": float(np.median(vector[:, k])),
+                     "vector_16_vs_floating": float(np.median(vector[:, k] / vector[:, 0])),
+                     "rounds": rounds})
     return rows
 
 
@@ -72,7 +95,7 @@ def main() -> int:
                         help="arm adapters to run (xhand = inline, xhand_back)")
     parser.add_argument("--controls", nargs="+", default=["joint", "impedance"],
                         help="arm controls to run (joint servos, hand impedance)")
-    parser.add_argument("--tasks", nargs="+", default=list(TASK_NAMES))
+    parser.add_argument("--tasks", nargs="*", default=list(TASK_NAMES))
     parser.add_argument("--speed-task", default="place_orange", help="'' skips the speed part")
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--out", default=None)
@@ -105,19 +128,20 @@ def main() -> int:
     for r in table:
         print(f"| {r['task']} | {cell(r['floating'])} | "
               + " | ".join(cell(r[c]) for c in cols) + " |")
-    for key in ["floating", *cols]:
+    for key in ["floating", *cols] if table else []:
         n = sum(r[key]["success"] for r in table)
         print(f"{key}: {n}/{len(table)} successes")
     speeds = speed(args.speed_task, args.variant, args.adapters[0], args.steps,
                    args.controls) if args.speed_task else []
     if speeds:
         print(f"\nSpeed ({args.speed_task}, {os.cpu_count()} CPUs; control steps/s)")
-        print("| robot | substeps | raw mj_step 1 thread (physics steps/s) | env | Python overhead "
-              "| vector 16 (2 threads) |")
-        print("|---|---|---|---|---|---|")
+        print("| robot | substeps | raw mj_step 1 thread (physics steps/s) | env | vs floating "
+              "| Python overhead | vector 16 (2 threads) | vs floating |")
+        print("|---|---|---|---|---|---|---|---|")
         for s in speeds:
             print(f"| {s['robot']} | {s['substeps']} | {s['raw_1thread']:.0f} | {s['env_1']:.0f} "
-                  f"| {s['python_overhead_env_1']:.0%} | {s['vector_16']:.0f} |")
+                  f"| {s['env_1_vs_floating']:.2f} | {s['python_overhead_env_1']:.0%} "
+                  f"| {s['vector_16']:.0f} | {s['vector_16_vs_floating']:.2f} |")
     out = Path(args.out or f"out/bench/arm_env_{args.variant}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
