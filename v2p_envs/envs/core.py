@@ -115,14 +115,19 @@ class TrackingCore:
     """``n`` copies of one tracking scene; see the module docstring."""
 
     def __init__(self, hand: object, references: list[RobotDemo], task: object | None,
-                 n: int = 1, config: CoreConfig | None = None) -> None:
+                 n: int = 1, config: CoreConfig | None = None,
+                 scene_type: type[TrackingScene] = TrackingScene,
+                 scene_kwargs: dict[str, Any] | None = None) -> None:
+        """``scene_type`` / ``scene_kwargs``: the scene class and its extra arguments (an
+        arm-mounted hand's :class:`~v2p_envs.sim.arm_tracking_scene.ArmTrackingScene`)."""
         self.cfg = config or CoreConfig()
         self.n = int(n)
         if self.n < 1:
             raise ValueError(f"need at least one environment copy, got n={n}")
         if task is None and self.cfg.residual:
             raise ValueError("the residual stage tracks an object: give a task")
-        scene = TrackingScene(hand, references, task, self.cfg.tracking_scene())
+        scene = scene_type(hand, references, task, self.cfg.tracking_scene(),
+                           **(scene_kwargs or {}))
         self.scene = scene
         self.hand, self.task, self.prefix = scene.hand, scene.task, scene.prefix
         self.model, self.ids, self.bank = scene.model, scene.ids, scene.bank
@@ -140,6 +145,12 @@ class TrackingCore:
         self.time, self.site_xpos = b.bind("time"), b.bind("site_xpos")
         self.xmat, self.xaxis = b.bind("xmat"), b.bind("xaxis")
         self.sensordata, self.warmstart = b.bind("sensordata"), b.bind("qacc_warmstart")
+        # an arm under hand impedance: its target frame follows the arm's joint targets
+        self._hand_target = getattr(scene, "hand_target", None)
+        if self._hand_target is not None:
+            k = scene.target_mocap
+            self._mocap_pos, self._mocap_quat = (b.bind("mocap_pos")[:, k],
+                                                 b.bind("mocap_quat")[:, k])
         randomized = self.cfg.randomization is not None and self.cfg.randomization.enabled
         # Under DR every copy has its own friction, masses and gravity (self.model: nominal).
         self.params = ({"geom_friction": b.expand("geom_friction"),
@@ -155,10 +166,14 @@ class TrackingCore:
         self.eval_mode = np.zeros(self.n, dtype=bool)
         self.total_steps = 0
         self.factor_override: float | None = None
-        self.last_action = np.zeros((self.n, self.model.nu))
+        # actions drive ids.act: every actuator but an arm impedance's (its targets follow)
+        self.nu = len(self.ids.act)
+        self.last_action = np.zeros((self.n, self.nu))
         self._setup_assist()
         self.observation = Observation(self.bank, hand, task, self.object_def,
-                                       self.cfg.lookahead, self.n, self.cfg.obs_limit)
+                                       self.cfg.lookahead, self.n, self.cfg.obs_limit,
+                                       n_arm=0 if self.ids.wrist_vel_adr is None
+                                       else self.ids.n_base)
         self.shape, self.obs_blocks = self.observation.shape, self.observation.blocks
 
     def _setup_task(self) -> None:
@@ -166,7 +181,11 @@ class TrackingCore:
         every reference frame, the reward table as arrays, the termination thresholds and the
         fused error maps."""
         hand, task, rcfg = self.hand, self.task, self.cfg.reward
-        gather = [self.ids.dadr]
+        ids = self.ids
+        # the six wrist velocity slots: the floating wrist's dofs, or placeholders that
+        # state() overwrites from the wrist's velocity sensors (an arm)
+        base = ids.dadr[:6] if ids.wrist_vel_adr is None else np.zeros(6, dtype=int)
+        gather = [base, ids.dadr[ids.n_base:]]
         if task is not None:
             gather.append(self.ids.obj_dadr + np.arange(6))
         self._vel_gather = np.concatenate(gather).astype(int)
@@ -231,6 +250,16 @@ class TrackingCore:
         torque = np.einsum("nij,nj->ni", axes, inertia * accel)
         self._xfrc[:, :3] = (w * mass)[:, None] * force
         self._xfrc[:, 3:] = w[:, None] * torque
+
+    @property
+    def action_groups(self) -> dict[str, slice]:
+        """Actuator groups of the action (the residual scale's keys): the floating wrist's
+        position and rotation then the fingers, or the arm's joints then the fingers."""
+        nb = self.ids.n_base
+        if self.ids.wrist_vel_adr is None:
+            return {"wrist_pos": slice(0, 3), "wrist_rot": slice(3, 6),
+                    "fingers": slice(6, self.nu)}
+        return {"arm": slice(0, nb), "fingers": slice(nb, self.nu)}
 
     @property
     def obs_dim(self) -> int:
@@ -307,6 +336,9 @@ class TrackingCore:
             if perturb is not None:
                 self._perturb_object(qpos, perturb, rng)
         self.ctrl[i, self.ids.act] = bank.ctrl[g]
+        if self._hand_target is not None:
+            self._mocap_pos[i], self._mocap_quat[i] = (
+                x[0] for x in self._hand_target(bank.ctrl[g, :self.ids.n_base]))
         self.time[i] = _TIME_ORIGIN_S + start * self.dt
         self.batch.forward(ids)
         self.ref[i], self.frame[i], self.steps[i] = r, start, 0
@@ -349,6 +381,8 @@ class TrackingCore:
         True where the simulation diverged: MuJoCo then resets that copy's data (time 0)."""
         t_before = self.time.copy()
         self.ctrl[:, self.ids.act] = ctrl
+        if self._hand_target is not None:
+            self._mocap_pos[:], self._mocap_quat[:] = self._hand_target(ctrl[:, :self.ids.n_base])
         if self._assist and self.assist_weight().any():
             # the spring is re-evaluated every few substeps: held over a whole control step
             # (34 ms) a spring stiff enough to matter would be unstable
@@ -385,8 +419,8 @@ class TrackingCore:
     def step(self, action: np.ndarray) -> dict[str, Any]:
         """Apply actions (n, nu) in [-1, 1]; returns the batch's rewards, flags and errors."""
         action = np.asarray(action, dtype=float)
-        if action.size != self.n * self.model.nu:
-            raise ValueError(f"action: expected {self.n} x {self.model.nu} values (copies x "
+        if action.size != self.n * self.nu:
+            raise ValueError(f"action: expected {self.n} x {self.nu} values (copies x "
                              f"actuators), got shape {action.shape}")
         action = action.reshape(self.n, -1)
         if not np.isfinite(action).all():
@@ -441,9 +475,15 @@ class TrackingCore:
         # one gather gives every velocity slot; the hinge rates and the object's local angular
         # velocity are then turned into world angular velocities in place
         vel = self.qvel[:, self._vel_gather]
-        vel[:, 3:6] = np.einsum("nij,ni->nj", self.xaxis[:, ids.hinge_jnt], vel[:, 3:6])
+        if ids.wrist_vel_adr is None:
+            vel[:, 3:6] = np.einsum("nij,ni->nj", self.xaxis[:, ids.hinge_jnt], vel[:, 3:6])
+        else:
+            vel[:, 0:6] = self.sensordata[:, ids.wrist_vel_adr]
         s = {"points": self.site_xpos[:, ids.point_sites], "vel": vel, "rots": rots,
-             "joint_pos": self.qpos[:, ids.qadr[6:]]}
+             "joint_pos": self.qpos[:, ids.qadr[ids.n_base:]]}
+        if ids.wrist_vel_adr is not None:  # an arm: its joints, for the observation
+            s["arm_pos"] = self.qpos[:, ids.qadr[:ids.n_base]]
+            s["arm_vel"] = self.qvel[:, ids.dadr[:ids.n_base]]
         if self.task is not None:
             vel[:, -3:] = np.einsum("nij,nj->ni", rots[:, 1], vel[:, -3:])
             force = self.sensordata[:, ids.force_adr]
