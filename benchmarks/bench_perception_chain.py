@@ -4,7 +4,8 @@ replay, beside the same chain from the monocular error model (``human_raw.npz``)
 Per task: the GT demo is rendered (static camera, 320x240, skinned hand) with depth, masks, K and
 extrinsics; :func:`v2p_envs.perception.perceive.perceive` gives HumanDemo(raw) (source "video");
 its hand and object errors against the GT are measured (world frame: MPJPE, PA-MPJPE, wrist, the
-manipulated object's position / rotation error), the same for the shipped error-model estimate;
+manipulated object's position / rotation error, the rotation up to the object's
+symmetry as the environments score it), the same for the shipped error-model estimate;
 then both go through ``estimate_reference(raw, hand, "full")`` (C1 -> retarget -> C2) and the
 residual env replays each reference from frame 0 with a zero residual. Writes
 ``benchmarks/results/perception_chain.{md,json}`` and the perceived demos under
@@ -27,18 +28,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def errors(demo, gt) -> dict:
+    from v2p_envs.objects import get_object
     from v2p_envs.perception import metrics
-    from v2p_envs.rotations import geodesic_angle
+    from v2p_envs.rotations import object_rotation_error, quat_to_matrix
     from v2p_envs.tasks import get_task
 
-    name = get_task(gt.task).manipulated.name
-    i, j = demo.object_names.index(name), gt.object_names.index(name)
+    spec = get_task(gt.task).manipulated
+    i, j = demo.object_names.index(spec.name), gt.object_names.index(spec.name)
     obj, ref = demo.object_pose[:, i], gt.object_pose[:, j]
+    rot = object_rotation_error(quat_to_matrix(obj[:, 3:]), quat_to_matrix(ref[:, 3:]),
+                                get_object(spec.object_name).symmetry)  # as the envs score it
     return {"mpjpe_m": metrics.mpjpe(demo.keypoints, gt.keypoints),
             "pa_mpjpe_m": metrics.pa_mpjpe(demo.keypoints, gt.keypoints),
             "wrist_m": metrics.wrist_error(demo.keypoints, gt.keypoints),
             "object_pos_m": float(np.linalg.norm(obj[:, :3] - ref[:, :3], axis=1).mean()),
-            "object_rot_rad": float(np.mean(geodesic_angle(obj[:, 3:], ref[:, 3:])))}
+            "object_rot_rad": float(np.mean(rot))}
 
 
 def replay(robot, path: Path, task: str, hand: str) -> dict:

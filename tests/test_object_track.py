@@ -103,3 +103,16 @@ def test_a_rest_on_another_object_touches_it_and_nothing_interpenetrates():
         assert min(gaps) >= -5e-4, (task, gaps)
         last[task] = gaps[1]
     assert abs(last["place_orange"]) <= 5e-4  # put down on the plate: in touch, not floating
+
+
+def test_an_accurate_track_keeps_its_rests_and_a_stacked_block_stays_stacked():
+    """A track as exact as the GT (an accurate tracker): each rest lasts until the take-off
+    (not one frame), and the block put down exactly on its twin stays on it, not on the
+    table 5 cm below."""
+    gt = HumanDemo.load(data_dir("trajectories") / "stack_blocks" / "human_gt.npz")
+    out, info = consolidate_objects(gt)
+    (a0, a1), (b0, b1) = info["objects"]["block"]["rests"]
+    assert a0 == 0 and a1 > 40 and b1 == gt.n_frames - 1 and b0 < gt.n_frames - 20
+    k = list(gt.object_names).index("block")
+    err = np.linalg.norm(out.object_pose[:, k, :3] - gt.object_pose[:, k, :3], axis=1)
+    assert err.max() < 0.002

@@ -158,3 +158,23 @@ def test_tracking_is_deterministic_and_checks_its_input(video, model):
         fusion.track_object(rgb, depth[:3], masks, K, model)
     with pytest.raises(ValueError, match="not visible"):
         fusion.track_object(rgb[:2], depth[:2], np.zeros_like(masks[:2]), K, model)
+
+
+def test_observable_rotations_drop_only_the_unseen_spin():
+    from v2p_envs.perception.symmetry import observable_rotations
+    from v2p_envs.rotations import object_rotation_error
+
+    rng = np.random.default_rng(0)
+    tilt = Rotation.from_rotvec(np.linspace(0, 1, 20)[:, None] * [0.4, 0.0, 0.0])
+    spin = Rotation.from_rotvec(rng.uniform(-3, 3, 20)[:, None] * [0.0, 0.0, 1.0])
+    track = (tilt * spin).as_matrix()  # spin about the object's own axis, then a real tilt
+    axial = observable_rotations(track, "axial_z")
+    # the axis is kept exactly, the spin is gone: only the tilt is left
+    assert np.allclose(axial[:, :, 2], track[:, :, 2], atol=1e-9)
+    assert np.allclose(axial, (tilt * spin[0]).as_matrix(), atol=1e-9)
+    assert np.allclose(object_rotation_error(axial, track, "axial_z"), 0.0, atol=1e-6)
+    sphere = observable_rotations(track, "spherical")
+    assert np.allclose(sphere, track[0]) and sphere.shape == track.shape
+    assert np.allclose(observable_rotations(track, "none"), track)
+    with pytest.raises(ValueError, match="rotations"):
+        observable_rotations(track[0], "spherical")

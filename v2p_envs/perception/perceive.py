@@ -12,7 +12,8 @@ frame: a RANSAC plane through the frame-0 depth pixels that are neither hand nor
 its normal towards the camera, origin under the camera centre, x along the camera's x projected
 onto the plane (rule of :func:`table_frame`). The manipulated object is tracked with the paper's
 fusion, the other objects (targets, scenery) with ICP alone (they rarely move, and ICP is 3-4x
-cheaper).
+cheaper). A symmetric object's track keeps only its observable rotation
+(:mod:`v2p_envs.perception.symmetry`: a sphere's first rotation, an axial object's axis).
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ def perceive(rgb: np.ndarray, K: np.ndarray, task: str, *, depth: np.ndarray | N
     Every check runs before the (long) tracking starts; nothing is written here."""
     from v2p_envs.perception.hand import track_hand
     from v2p_envs.perception.hand_demo import camera_hand_demo
+    from v2p_envs.objects import get_object
+    from v2p_envs.perception.symmetry import observable_rotations
     from v2p_envs.rotations import matrix_to_quat
     from v2p_envs.tasks import get_task
 
@@ -125,10 +128,13 @@ def perceive(rgb: np.ndarray, K: np.ndarray, task: str, *, depth: np.ndarray | N
     poses, notes = [], []
     for obj in objects:
         mode = "fusion" if obj.role == "manipulated" else "icp"
+        obj_def = get_object(obj.object_name)
         res = fusion.track_object(rgb, depth, labels == by_name[obj.name], K,
                                   icp.object_model(obj.object_name), mode, config,
                                   progress=progress)
         world = ext @ res.poses
+        # the spin of a symmetric model is unobservable: keep only what was seen (symmetry.py)
+        world[:, :3, :3] = observable_rotations(world[:, :3, :3], obj_def.symmetry)
         poses.append(np.concatenate([world[:, :3, 3], matrix_to_quat(world[:, :3, :3])], 1))
         notes.append({"object": obj.name, "mode": mode, "eta": res.eta,
                       "mean_score": float(res.score.mean()), "seconds": round(res.seconds, 2)})

@@ -129,9 +129,11 @@ def _rest_end(pos: np.ndarray, quat: np.ndarray, cfg: ObjectTrackConfig) -> int:
     if len(moved) == 0:
         return len(pos) - 1
     # walk back from the first moving frame down the monotone rise of the displacement (its
-    # foot is the take-off; the tracker's drift only makes the rest wander slowly)
+    # foot is the take-off; the tracker's drift only makes the rest wander slowly), and stop
+    # where it is back at the rest pose: a still track (an accurate tracker) is flat all the
+    # way back, and walking on would end the rest at frame 0
     t = int(moved[0])
-    while t > 0 and d[t - 1] <= d[t] + cfg.rise_tol_m:
+    while t > 0 and d[t] > cfg.rise_tol_m and d[t - 1] <= d[t] + cfg.rise_tol_m:
         t -= 1
     still = np.flatnonzero((d[: t + 1] <= cfg.still_m) & (a[: t + 1] <= cfg.still_rad))
     return int(still[-1]) if len(still) else 0
@@ -178,11 +180,18 @@ def _footprint(vertices: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.n
 def _under(vertices: np.ndarray, pose: np.ndarray, others: list[tuple[int, np.ndarray, np.ndarray]],
            margin: float = 0.005) -> int | None:
     """The first other object (index) with a vertex of this one over its xy bounds (shrunk by
-    ``margin``): what the object may rest on; None over the bare table."""
-    xy = _rot(pose[3:]).apply(vertices)[:, :2] + pose[:2]
+    ``margin``), or with this one's centre over them and its bottom above the other's middle
+    (a block stacked exactly on its twin has every corner on the edge of the bounds): what the
+    object may rest on; None over the bare table."""
+    world = _rot(pose[3:]).apply(vertices) + pose[:3]
+    xy, centre, bottom = world[:, :2], world[:, :2].mean(axis=0), world[:, 2].min()
     for j, verts, other in others:
         olo, ohi = _footprint(verts, other)
         if ((xy > olo + margin) & (xy < ohi - margin)).all(axis=1).any():
+            return j
+        oz = _rot(other[3:]).apply(verts)[:, 2] + other[2]
+        inside = ((centre > olo + margin) & (centre < ohi - margin)).all()
+        if inside and bottom > 0.5 * (oz.min() + oz.max()):
             return j
     return None
 
