@@ -1,8 +1,9 @@
 """The whole chain from a rendered video: perceive -> C1 -> retarget -> C2 -> zero-residual
 replay, beside the same chain from the monocular error model (``human_raw.npz``).
 
-Per task: the GT demo is rendered (static camera, 320x240, skinned hand) with depth, masks, K and
-extrinsics; :func:`v2p_envs.perception.perceive.perceive` gives HumanDemo(raw) (source "video");
+Per task: :func:`v2p_envs.synth.perceived.perceive_task` renders the GT demo (static camera,
+320x240, skinned hand) with depth, masks, K and extrinsics and perceives it: HumanDemo(raw)
+(source "video");
 its hand and object errors against the GT are measured (world frame: MPJPE, PA-MPJPE, wrist, the
 manipulated object's position / rotation error, the rotation up to the object's
 symmetry as the environments score it), the same for the shipped error-model estimate;
@@ -59,17 +60,13 @@ def run_task(task: str, hand: str, out: Path) -> dict:
     import time
 
     from v2p_envs.demo import load_demo
-    from v2p_envs.perception.perceive import perceive
     from v2p_envs.pipeline import estimate_reference
-    from v2p_envs.synth.video import render_video
+    from v2p_envs.synth.perceived import perceive_task
 
     folder = ROOT / "trajectories" / task
     gt = load_demo(folder / "human_gt.npz")
-    frames = render_video(gt, camera="static", size=(320, 240))
-    t0 = time.perf_counter()
-    perceived = perceive(frames.rgb, frames.K, task, depth=frames.depth, labels=frames.labels,
-                         label_names=frames.label_names, world_from_camera=frames.extrinsics,
-                         fps=gt.fps, progress=False)
+    t0 = time.perf_counter()  # render + perceive: what `v2p build --variant perceived` runs
+    perceived = perceive_task(gt)
     perceive_s = time.perf_counter() - t0
     (out / task).mkdir(parents=True, exist_ok=True)
     perceived.save(out / task / "human_perceived.npz")
@@ -78,7 +75,7 @@ def run_task(task: str, hand: str, out: Path) -> dict:
     for name, demo in (("perceived", perceived), ("error_model", raw)):
         row[name] = errors(demo, gt)
         t1 = time.perf_counter()
-        robot = estimate_reference(demo, hand, "full")
+        robot = estimate_reference(demo, hand, "perceived" if name == "perceived" else "full")
         row[name]["chain_s"] = time.perf_counter() - t1
         row[name]["replay"] = replay(robot, out / task / f"{hand}_{name}.npz", task, hand)
     return row
@@ -86,7 +83,8 @@ def run_task(task: str, hand: str, out: Path) -> dict:
 
 def markdown(rows: list[dict]) -> str:
     lines = ["| task | source | MPJPE (mm) | PA-MPJPE (mm) | wrist (mm) | object pos (mm) | "
-             "object rot (deg) | full-chain replay (frames) | perceive s |", "|---" * 9 + "|"]
+             "object rot (deg) | full-chain replay (frames) | render + perceive s |",
+             "|---" * 9 + "|"]
     for r in rows:
         for name in ("perceived", "error_model"):
             e, rep = r[name], r[name]["replay"]

@@ -100,3 +100,34 @@ def test_every_shipped_squeezed_variant_has_its_squeeze_phase():
                 squeezed = variant in ("full", "gt", "gt_no_c2", "no_c1")
                 assert ("squeeze_phase" in stages) == squeezed, (task, hand, variant, stages)
                 assert (robot.target_qpos is not None) == squeezed, (task, hand, variant)
+
+
+def test_perceived_variant_starts_from_the_perceived_demo_and_perceives_it_once(root,
+                                                                                monkeypatch):
+    """``perceived``: the full chain on human_perceived.npz (made from the GT demo when
+    missing, kept after), never on the error model's human_raw.npz."""
+    from v2p_envs import pipeline
+    from v2p_envs.demo import HumanDemo
+    from v2p_envs.synth import perceived
+
+    gt = HumanDemo.load(root / "place_orange" / "human_gt.npz")
+    stand_in = gt.replace(wrist_pos=gt.wrist_pos + 0.002)  # what the video tracker would give
+    calls, seen = [], []
+    monkeypatch.setattr(perceived, "perceive_task", lambda demo, progress=False: (
+        calls.append(demo.content_hash()) or stand_in))
+    shipped = RobotDemo.load(reference_path("place_orange", "xhand", "full"))
+
+    def chain(human, hand, variant, refined=None):
+        seen.append((human.content_hash(), variant, refined.content_hash()))
+        return shipped
+
+    monkeypatch.setattr(pipeline, "estimate_reference", chain)
+    monkeypatch.setattr(pipeline, "_refined_for", lambda human, path: human)
+    plan = [("place_orange", "xhand", "perceived")]
+    (path,) = build_references(plan, root, progress=False)
+    assert path.name == "xhand_perceived.npz" and calls == [gt.content_hash()]
+    saved = HumanDemo.load(root / "place_orange" / "human_perceived.npz")
+    assert seen == [(saved.content_hash(), "perceived", saved.content_hash())]
+    assert RobotDemo.load(path).quality["source_demo_root"] == saved.content_hash()
+    build_references(plan, root, force=True, progress=False)
+    assert len(calls) == 1  # the perceived demo is kept, not perceived again

@@ -6,6 +6,8 @@
 * the paper's ablations on the estimate: ``no_c1`` (raw -> contact detection -> retarget +
   squeeze -> C2), ``no_c2`` (raw -> C1 -> retarget), ``raw`` (raw -> retarget). The object tracks
   are consolidated in all of them (that stands for perception's tracker fusion).
+* ``perceived``: the ``full`` chain on ``human_perceived.npz``, the demo perceived from the task's
+  rendered video (made by :func:`v2p_envs.synth.perceived.perceive_task` when missing).
 * ``natural``: hand-only references from natural hand motions, the imitator's augmentation
   (:func:`natural_references`).
 
@@ -30,7 +32,22 @@ from .squeeze import SQUEEZE_DEPTH_M, squeezed
 from .tasks import get_task
 
 _USES = {"full": (True, True), "no_c1": (False, True), "no_c2": (True, False),
-         "raw": (False, False)}  # variant -> (C1, C2) on the estimate
+         "raw": (False, False), "perceived": (True, True)}  # variant -> (C1, C2) on the estimate
+PERCEIVED_DEMO = "human_perceived.npz"
+
+
+def _source(root: Path, task: str, variant: str, progress: bool) -> HumanDemo:
+    """The human demo a variant starts from; the perceived one is perceived when missing."""
+    if variant in ("gt", "gt_no_c2"):
+        return HumanDemo.load(root / task / "human_gt.npz")
+    if variant != "perceived":
+        return HumanDemo.load(root / task / "human_raw.npz")
+    path = root / task / PERCEIVED_DEMO
+    if not path.is_file():  # render the GT demo and perceive it (~1 min a task)
+        from .synth.perceived import perceive_task
+
+        perceive_task(HumanDemo.load(root / task / "human_gt.npz"), progress).save(path)
+    return HumanDemo.load(path)
 
 
 def retarget_reference(human: HumanDemo, hand: str, squeeze: bool = True) -> RobotDemo:
@@ -191,20 +208,20 @@ def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
         gt = variant in ("gt", "gt_no_c2")
-        source = root / task / ("human_gt.npz" if gt else "human_raw.npz")
-        human = HumanDemo.load(source)
+        human = _source(root, task, variant, progress)
         path = reference_path(task, hand, variant, root)
         uses_c1 = not gt and _USES[variant][0]
-        if uses_c1 and task not in refined:  # the shipped file when current, else C1 now
-            refined[task] = _refined_for(human, root / task / "human_refined.npz")
+        key = (task, variant == "perceived")  # C1 of the estimate or of the perceived demo
+        if uses_c1 and key not in refined:  # the shipped file when current, else C1 now
+            refined[key] = _refined_for(human, root / task / "human_refined.npz")
         # the data hash: re-running C1 rewrites its timings, not its result
-        refined_hash = refined[task].data_hash() if uses_c1 else None
+        refined_hash = refined[key].data_hash() if uses_c1 else None
         if not force and _up_to_date(path, human.content_hash(), variant, refined_hash):
             continue
         if gt:
             robot = gt_reference(human, hand, c2=variant == "gt")
         else:
-            robot = estimate_reference(human, hand, variant, refined.get(task))
+            robot = estimate_reference(human, hand, variant, refined.get(key))
         quality = {**robot.quality, "source_demo_root": human.content_hash()}
         if refined_hash is not None:
             quality["source_refined"] = refined_hash

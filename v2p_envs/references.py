@@ -11,7 +11,10 @@ A reference is a :class:`~v2p_envs.demo.RobotDemo` in ``trajectories/<task>/``:
   ``<hand>_gt_no_c2.npz`` (``gt_no_c2``): the same without C2 (its ablation);
 * ablations (the paper's, on XHand): ``<hand>_no_c1.npz`` (raw -> retarget -> C2),
   ``<hand>_no_c2.npz`` (raw -> C1 -> retarget), ``<hand>_raw.npz`` (raw -> retarget); the
-  object tracks are consolidated in all of them (it stands for the tracker fusion, perception).
+  object tracks are consolidated in all of them (it stands for the tracker fusion, perception);
+* ``<hand>_perceived.npz`` (``perceived``): the ``full`` chain on the demo perceived from the
+  task's rendered video (``human_perceived.npz``, :mod:`v2p_envs.synth.perceived`) instead of
+  the error model's estimate; shipped only where it was measured (trajectories/README.md).
 
 How each variant is built: :mod:`v2p_envs.pipeline`. This module only names and loads them,
 so the environments (which load references and never build one) do not import the stages.
@@ -26,7 +29,7 @@ from .hands import HAND_NAMES, UnknownHandError
 from .paths import data_dir
 from .tasks import get_task
 
-VARIANTS = ("full", "gt", "gt_no_c2", "no_c1", "no_c2", "raw")
+VARIANTS = ("full", "gt", "gt_no_c2", "no_c1", "no_c2", "raw", "perceived")
 # the environments' reference: the paper's chain, video estimate -> C1 -> retarget -> C2
 DEFAULT_VARIANT = "full"
 

@@ -81,9 +81,9 @@ def perceive(rgb: np.ndarray, K: np.ndarray, task: str, *, depth: np.ndarray | N
              progress: bool = True) -> HumanDemo:
     """HumanDemo(raw) (source "video") of one video; module docstring for the inputs.
     Every check runs before the (long) tracking starts; nothing is written here."""
+    from v2p_envs.objects import get_object
     from v2p_envs.perception.hand import track_hand
     from v2p_envs.perception.hand_demo import camera_hand_demo
-    from v2p_envs.objects import get_object
     from v2p_envs.perception.symmetry import observable_rotations
     from v2p_envs.rotations import matrix_to_quat
     from v2p_envs.tasks import get_task
