@@ -178,7 +178,8 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--hand", default="all", type=hand_arg(), help="hand key or 'all'")
     p.add_argument("--variant", default="gt", type=variant_arg(extra=("paper",)),
                    help="gt (default: GT -> retarget -> C2) | "
-                        "gt_no_c2 | full (what the environments load) | no_c1 | no_c2 | raw, "
+                        "gt_no_c2 | full (what the environments load) | no_c1 | no_c2 | raw | "
+                        "perceived (full on the demo perceived from the rendered video), "
                         "or paper (full, gt, gt_no_c2 for "
                         "every pair and the ablations for XHand)")
     p.add_argument("-o", "--output", type=output_dir, default=None,
