@@ -8,7 +8,9 @@ its hand and object errors against the GT are measured (world frame: MPJPE, PA-M
 manipulated object's position / rotation error, the rotation up to the object's
 symmetry as the environments score it), the same for the shipped error-model estimate;
 then both go through ``estimate_reference(raw, hand, "full")`` (C1 -> retarget -> C2) and the
-residual env replays each reference from frame 0 with a zero residual. Writes
+residual env replays each reference from frame 0 with a zero residual, beside the shipped GT
+chain (``<hand>_gt.npz``: what the hand can replay of this task at all); C2's figures (deepest
+link below the table before it, frames cleared, stable contact frames after) per source. Writes
 ``benchmarks/results/perception_chain.{md,json}`` and the perceived demos under
 ``out/bench/perceived/<task>/human_perceived.npz``.
 
@@ -78,23 +80,38 @@ def run_task(task: str, hand: str, out: Path) -> dict:
         robot = estimate_reference(demo, hand, "perceived" if name == "perceived" else "full")
         row[name]["chain_s"] = time.perf_counter() - t1
         row[name]["replay"] = replay(robot, out / task / f"{hand}_{name}.npz", task, hand)
+        c2 = robot.quality["physical"]
+        row[name]["c2"] = {"table_before_m": c2["max_table_penetration_before_m"],
+                           "table_frames": c2["table_cleared_frames"],
+                           "stable_after": c2["stable_fraction_after"]}
+    from v2p_envs.demo import RobotDemo
+    from v2p_envs.references import reference_path
+
+    row["gt_replay"] = replay(RobotDemo.load(reference_path(task, hand, "gt")),
+                              out / task / f"{hand}_gt.npz", task, hand)  # the shipped GT chain
     return row
 
 
 def markdown(rows: list[dict]) -> str:
     lines = ["| task | source | MPJPE (mm) | PA-MPJPE (mm) | wrist (mm) | object pos (mm) | "
-             "object rot (deg) | full-chain replay (frames) | render + perceive s |",
-             "|---" * 9 + "|"]
+             "object rot (deg) | C2: table mm / cleared frames / stable | "
+             "full-chain replay (frames) | GT chain replay | render + perceive s |",
+             "|---" * 11 + "|"]
     for r in rows:
         for name in ("perceived", "error_model"):
             e, rep = r[name], r[name]["replay"]
             took = f"{r['perceive_s']:.0f}" if name == "perceived" else "-"
             ok = " (success)" if rep["success"] else ""
+            c2 = e.get("c2")
+            c2_cell = (f"{1000 * c2['table_before_m']:.1f} / {c2['table_frames']} / "
+                       f"{100 * c2['stable_after']:.0f}%") if c2 else "-"
+            gt = r.get("gt_replay")
+            gt_cell = f"{gt['frames']:.0f}/{gt['of']:.0f}" if gt and name == "perceived" else ""
             lines.append(f"| {r['task']} | {name} | {1000 * e['mpjpe_m']:.1f} | "
                          f"{1000 * e['pa_mpjpe_m']:.1f} | {1000 * e['wrist_m']:.1f} | "
                          f"{1000 * e['object_pos_m']:.1f} | "
-                         f"{np.degrees(e['object_rot_rad']):.1f} | "
-                         f"{rep['frames']:.0f}/{rep['of']:.0f}{ok} | {took} |")
+                         f"{np.degrees(e['object_rot_rad']):.1f} | {c2_cell} | "
+                         f"{rep['frames']:.0f}/{rep['of']:.0f}{ok} | {gt_cell} | {took} |")
     return "\n".join(lines) + "\n"
 
 

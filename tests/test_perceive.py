@@ -57,6 +57,9 @@ def test_perceive_recovers_hand_and_objects(clip):
         err = np.linalg.norm(demo.object_pose[:, i, :3]
                              - truth.object_pose[GT_OFFSET:GT_OFFSET + n, j, :3], axis=1)
         assert err.max() < 0.01, name
+    # the orange is a sphere: its spin is not seen, so none is reported (perception/symmetry.py)
+    np.testing.assert_array_equal(demo.object_pose[:, 0, 3:],
+                                  np.tile(demo.object_pose[0, 0, 3:], (n, 1)))
     assert demo.history[-1]["stage"] == "perception"
 
 
