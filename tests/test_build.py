@@ -104,12 +104,16 @@ def test_every_shipped_squeezed_variant_has_its_squeeze_phase():
 
 def test_perceived_variant_starts_from_the_perceived_demo_and_perceives_it_once(root,
                                                                                 monkeypatch):
-    """``perceived``: the full chain on human_perceived.npz (made from the GT demo when
-    missing, kept after), never on the error model's human_raw.npz."""
+    """``perceived``: the full chain on human_perceived.npz (``v2p build`` perceives it from the
+    GT demo when missing and keeps it), never on the error model's human_raw.npz."""
     from v2p_envs import pipeline
+    from v2p_envs.cli import main
     from v2p_envs.demo import HumanDemo
     from v2p_envs.synth import perceived
 
+    plan = [("place_orange", "xhand", "perceived")]
+    with pytest.raises(FileNotFoundError, match="--variant perceived"):
+        build_references(plan, root, progress=False)  # the library does not perceive
     gt = HumanDemo.load(root / "place_orange" / "human_gt.npz")
     stand_in = gt.replace(wrist_pos=gt.wrist_pos + 0.002)  # what the video tracker would give
     calls, seen = [], []
@@ -123,11 +127,13 @@ def test_perceived_variant_starts_from_the_perceived_demo_and_perceives_it_once(
 
     monkeypatch.setattr(pipeline, "estimate_reference", chain)
     monkeypatch.setattr(pipeline, "_refined_for", lambda human, path: human)
-    plan = [("place_orange", "xhand", "perceived")]
-    (path,) = build_references(plan, root, progress=False)
+    args = ["build", "--task", "place_orange", "--hand", "xhand", "--variant", "perceived",
+            "-o", str(root)]
+    assert main(args) == 0
+    path = reference_path("place_orange", "xhand", "perceived", root)
     assert path.name == "xhand_perceived.npz" and calls == [gt.content_hash()]
     saved = HumanDemo.load(root / "place_orange" / "human_perceived.npz")
     assert seen == [(saved.content_hash(), "perceived", saved.content_hash())]
     assert RobotDemo.load(path).quality["source_demo_root"] == saved.content_hash()
-    build_references(plan, root, force=True, progress=False)
-    assert len(calls) == 1  # the perceived demo is kept, not perceived again
+    assert main([*args, "--force"]) == 0
+    assert len(calls) == 1 and len(seen) == 2  # rebuilt, but not perceived again

@@ -7,7 +7,8 @@
   squeeze -> C2), ``no_c2`` (raw -> C1 -> retarget), ``raw`` (raw -> retarget). The object tracks
   are consolidated in all of them (that stands for perception's tracker fusion).
 * ``perceived``: the ``full`` chain on ``human_perceived.npz``, the demo perceived from the task's
-  rendered video (made by :func:`v2p_envs.synth.perceived.perceive_task` when missing).
+  rendered video (:func:`v2p_envs.synth.perceived.perceive_task`; ``v2p build`` makes it when
+  missing).
 * ``natural``: hand-only references from natural hand motions, the imitator's augmentation
   (:func:`natural_references`).
 
@@ -36,17 +37,17 @@ _USES = {"full": (True, True), "no_c1": (False, True), "no_c2": (True, False),
 PERCEIVED_DEMO = "human_perceived.npz"
 
 
-def _source(root: Path, task: str, variant: str, progress: bool) -> HumanDemo:
-    """The human demo a variant starts from; the perceived one is perceived when missing."""
+def _source(root: Path, task: str, variant: str) -> HumanDemo:
+    """The human demo a variant starts from."""
     if variant in ("gt", "gt_no_c2"):
         return HumanDemo.load(root / task / "human_gt.npz")
     if variant != "perceived":
         return HumanDemo.load(root / task / "human_raw.npz")
     path = root / task / PERCEIVED_DEMO
-    if not path.is_file():  # render the GT demo and perceive it (~1 min a task)
-        from .synth.perceived import perceive_task
-
-        perceive_task(HumanDemo.load(root / task / "human_gt.npz"), progress).save(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no perceived demo {path}: `v2p build --task {task} --variant perceived` perceives "
+            "the task's rendered video first (v2p_envs.synth.perceived.perceive_task)")
     return HumanDemo.load(path)
 
 
@@ -208,7 +209,7 @@ def build_references(plan: list[tuple[str, str, str]], root: Path | None = None,
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; expected one of {VARIANTS}")
         gt = variant in ("gt", "gt_no_c2")
-        human = _source(root, task, variant, progress)
+        human = _source(root, task, variant)
         path = reference_path(task, hand, variant, root)
         uses_c1 = not gt and _USES[variant][0]
         key = (task, variant == "perceived")  # C1 of the estimate or of the perceived demo

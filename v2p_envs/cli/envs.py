@@ -41,9 +41,27 @@ def cmd_build(args: argparse.Namespace) -> int:
         plan = default_plan(tasks, hands)
     else:
         plan = [(t, h, args.variant) for t in tasks for h in hands]
+    _perceive_missing(plan, args.output)
     written = build_references(plan, args.output, force=args.force)
     print(f"wrote {len(written)} reference(s); {len(plan) - len(written)} were up to date")
     return 0
+
+
+def _perceive_missing(plan: list[tuple[str, str, str]], root: Path | None) -> None:
+    """The ``perceived`` variant starts from ``human_perceived.npz``: where it is missing, the
+    task's GT demo is rendered and perceived first (~1 min a task; delete it to perceive again)."""
+    from ..demo import HumanDemo
+    from ..paths import data_dir
+    from ..pipeline import PERCEIVED_DEMO
+
+    folder = data_dir("trajectories") if root is None else root
+    for task in sorted({t for t, _, v in plan if v == "perceived"}):
+        path = folder / task / PERCEIVED_DEMO
+        if not path.is_file():
+            from ..synth.perceived import perceive_task
+
+            print(f"{task}: perceiving the rendered video -> {path}")
+            perceive_task(HumanDemo.load(folder / task / "human_gt.npz"), progress=True).save(path)
 
 
 def _env_ids(spec: str) -> list[str]:

@@ -3,7 +3,8 @@
 :func:`perceive_task` renders ``human_gt`` from the static camera at :data:`VIDEO_SIZE` with the
 skinned hand (depth, masks, K and extrinsics from the renderer) and runs
 :func:`v2p_envs.perception.perceive.perceive` on it: HumanDemo(raw), source "video", the input
-of the ``perceived`` reference variant (:mod:`v2p_envs.references`). Deterministic for a given
+of the ``perceived`` reference variant (:mod:`v2p_envs.references`; ``v2p build --variant
+perceived`` calls it where ``human_perceived.npz`` is missing). Deterministic for a given
 machine (seeded trackers; float kernels may differ in the last bits across CPUs).
 """
 
