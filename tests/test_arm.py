@@ -331,3 +331,10 @@ def test_cli_arm_writes_the_reports(tmp_path):
     assert main(["arm", str(ref), "--arm", "ur7", "-o", str(out)]) == 2
     assert main(["arm", "-o", str(out)]) == 2  # neither files nor --all
     assert main(["arm", str(tmp_path / "missing.npz"), "-o", str(out)]) == 2
+    # the replay with the hand impedance is recorded as such
+    assert main(["arm", str(ref), "-o", str(out), "--force", "--replay",
+                 "--arm-control", "impedance"]) == 0
+    report = json.loads((stem.parent / (stem.name + "_feasibility.json")).read_text())
+    assert report["replay"]["arm_control"] == "impedance"
+    assert json.loads((out / "feasibility.json").read_text())[0]["arm_frames"] > 0
+    assert main(["arm", str(ref), "-o", str(out), "--arm-control", "torque"]) == 2

@@ -40,11 +40,13 @@ def output_paths(stem: str, out: Path) -> list[Path]:
 def arm_reference(demo: RobotDemo, arm_hand: ArmHandModel, out: Path, rate_hz: float = 125.0,
                   strict_limits: bool = False, replay: bool = False,
                   config: ArmIKConfig | None = None, source: str = "",
-                  time_scale: float | str = 1.0) -> dict[str, Any]:
+                  time_scale: float | str = 1.0, arm_control: str = "joint") -> dict[str, Any]:
     """Run the arm chain on ``demo`` and write its files to ``out``; returns the summary row.
     ``source`` (the reference's file name) is recorded in the report. ``time_scale``: the
     export's slow-down (1 = the reference's timing; ``"auto"`` = the smallest that keeps the
-    export within the arm's velocity and acceleration limits).
+    export within the arm's velocity and acceleration limits). ``arm_control``: how the arm
+    replay holds the hand (``"joint"`` servos or ``"impedance"``, see
+    :func:`~v2p_envs.sim.arm_replay.replay_arm`).
 
     ``strict_limits``: a velocity/acceleration/position limit exceeded by the export is an error
     (:class:`~v2p_envs.arm_export.LimitViolation`, nothing is written); otherwise it is flagged
@@ -79,8 +81,10 @@ def arm_reference(demo: RobotDemo, arm_hand: ArmHandModel, out: Path, rate_hz: f
         from .sim.replay import replay as replay_floating
 
         floating = replay_floating(demo, targets="control")
-        arm = replay_arm(arm_demo, arm_hand=arm_hand, targets="control")
+        arm = replay_arm(arm_demo, arm_hand=arm_hand, targets="control",
+                         arm_control=arm_control)
         extra["replay"] = {"floating": floating.summary(), "arm": arm.summary(),
+                           "arm_control": arm_control,
                            "arm_wrist_error_max_mm": 1000 * float(
                                arm.extra["wrist_pos_error_m"].max())}
         row.update(_replay_row(floating, arm, demo.n_frames))

@@ -107,7 +107,8 @@ def cmd_arm(args: argparse.Namespace) -> int:
     for path, demo, arm_hand in tqdm(planned, desc="arm", disable=len(planned) == 1):
         rows.append(arm_reference(demo, arm_hand, args.output, rate_hz=args.rate_hz,
                                   strict_limits=args.strict_limits, replay=args.replay,
-                                  source=str(path), time_scale=args.time_scale))
+                                  source=str(path), time_scale=args.time_scale,
+                                  arm_control=args.arm_control))
     table = table_markdown(rows)
     print(table)
     write_text(summary[0], f"# Arm feasibility ({args.arm})\n\n" + table)
@@ -137,4 +138,7 @@ def add_parser(sub: Any) -> None:
                    help="an export beyond a joint limit is an error instead of a flag")
     p.add_argument("--replay", action="store_true",
                    help="also replay floating wrist vs arm (zero residual) into the table")
+    p.add_argument("--arm-control", choices=("joint", "impedance"), default="joint",
+                   help="--replay: the arm's joint servos (default) or the hand impedance "
+                        "(docs/arm.md)")
     p.add_argument("--force", action="store_true", help="overwrite existing result files")
